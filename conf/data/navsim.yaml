@@ -1,0 +1,31 @@
+# NAVSIM / OpenScene logs on disk: $OPENSCENE_DATA_ROOT/navsim_logs/<data_split>/<log>.pkl
+# Each split takes every log of `logs_dir`, or the `logs` listed (a list or a file), optionally
+# narrowed to `tokens` (a list, or a navsim scene-filter YAML such as navtrain.yaml). Splits must
+# not share a log. Set `val` to a list of held-out trainval logs to validate on real data.
+_target_: walt.data.WaltDataModule
+splits:
+  train:
+    logs_dir: ${paths.openscene}/navsim_logs/trainval
+    logs: null
+    tokens: null
+    frame_interval: 1
+  val: null
+  test:
+    logs_dir: ${paths.openscene}/navsim_logs/test
+    logs: null
+    tokens: null
+    frame_interval: 1
+index_dir: ${paths.store}/index
+batch_size: 64          # global batch; each of R ranks loads batch_size / R
+eval_batch_size: null   # null: batch_size
+num_workers: 0
+num_history_frames: 4   # navsim SceneFilter
+num_future_frames: 10
+has_route: true
+strict: false           # true: short logs and irregular frame spacing are errors
+skip_bad: false         # true: skip (and count) scenes with malformed frames instead of failing
+skip_irregular: false   # true: skip (and count) scenes spanning a frame gap that is not 0.5 s
+spacing_tolerance_s: 0.1
+index_workers: 0        # processes that parse logs while an index is built
+seed: ${seed}
+progress: true

@@ -1,0 +1,33 @@
+# Run folders are unique to the microsecond; sweep sub-folders are named by their overrides.
+run:
+  dir: ${paths.log_dir}/${stage}/runs/${now:%Y-%m-%d_%H-%M-%S_%f}
+sweep:
+  dir: ${paths.log_dir}/${stage}/multiruns/${now:%Y-%m-%d_%H-%M-%S_%f}
+  subdir: ${hydra.job.override_dirname}
+job:
+  chdir: false
+  config:
+    override_dirname:
+      exclude_keys: [stage, trainer, trainer.devices, trainer.strategy, paths.root, paths.store]
+help:
+  app_name: walt-train
+  header: |
+    walt-train: World-Model-Aligned Latent Trajectories (WALT) on NAVSIM-format data.
+
+    Usage: walt-train [stage=<name>] [experiment=<name>] [scale=tiny|default|paper] [key=value ...]
+           walt-train -m experiment=a,b seed=0,1,2      (Hydra multirun sweep)
+  footer: |
+    Stages (stage=<name>):
+    ${walt_stages:}
+
+    Outputs: stage results in ${paths.store}/<stage>/<hash>/, run folders in ${paths.log_dir}.
+    Show the composed config: walt-train --cfg job [overrides]
+  template: |
+    ${hydra.help.header}
+    == Config groups ==
+    $APP_CONFIG_GROUPS
+
+    == Seeds ==
+    seed (runs), world.seed, world_model.seed
+
+    ${hydra.help.footer}

@@ -1,0 +1,8 @@
+# @package _global_
+# Seconds-long runs for tests and smoke checks. Each component adds its tiny preset here.
+data:
+  batch_size: 16
+  num_workers: 0
+trainer:
+  max_epochs: 1
+  log_every_n_steps: 1

@@ -1,0 +1,17 @@
+# walt-train: one entry point for every stage. `walt-train stage=<name> key=value ...`
+defaults:
+  - _self_
+  - paths: default
+  - hydra: default
+  - data: navsim
+  - trainer: cpu
+  - scale: default
+  - experiment: null
+  - optional local: default
+
+stage: all          # a registered stage name, or `all` for the chain of the chosen experiment
+seed: 0             # drives Stage 1, Stage 2 and sampling only
+world:
+  seed: 0           # the embedded world (shared by every variant and seed of a grid)
+world_model:
+  seed: 0           # the frozen world model's pretraining (shared likewise)

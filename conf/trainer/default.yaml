@@ -1,0 +1,12 @@
+# lightning.pytorch.Trainer arguments shared by every training stage.
+_target_: lightning.pytorch.Trainer
+default_root_dir: ${paths.output_dir}
+accelerator: cpu
+devices: 1
+num_nodes: 1
+strategy: auto
+precision: 32-true
+max_epochs: 10
+log_every_n_steps: 10
+deterministic: false
+enable_progress_bar: true

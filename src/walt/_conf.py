@@ -1,0 +1,35 @@
+"""Locate the Hydra config directory, for source checkouts, editable installs and wheels.
+
+Hydra turns a relative ``config_path`` into a ``pkg://`` path when the app starts from a console
+script, which breaks a top-level ``conf/``. The entry points therefore hand Hydra an absolute path.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+
+ENV_VAR = "WALT_CONFIG_DIR"
+
+
+def config_dir() -> str:
+    """Absolute path of the directory holding ``train.yaml``.
+
+    Order: ``$WALT_CONFIG_DIR``; the ``walt/conf`` shipped inside a wheel; ``<checkout>/conf`` of a
+    source checkout or editable install.
+    """
+    if env := os.environ.get(ENV_VAR):
+        path = Path(env).expanduser().resolve()
+        if not (path / "train.yaml").is_file():
+            raise FileNotFoundError(f"{ENV_VAR}={env} does not contain train.yaml")
+        return str(path)
+    packaged = resources.files("walt") / "conf"
+    if packaged.is_dir() and (packaged / "train.yaml").is_file():
+        return str(Path(str(packaged)).resolve())
+    checkout = Path(__file__).resolve().parents[2] / "conf"
+    if (checkout / "train.yaml").is_file():
+        return str(checkout)
+    raise FileNotFoundError(
+        f"walt's config directory was not found (looked in {packaged} and {checkout}); set {ENV_VAR}"
+    )

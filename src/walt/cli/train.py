@@ -1,0 +1,46 @@
+"""``walt-train``: the single entry point; ``stage=<name>`` picks what runs (default ``all``)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from walt import __version__
+from walt._conf import config_dir
+from walt.stages import StageContext, StageStore, stage_help, stage_plan
+
+log = logging.getLogger("walt")
+
+OmegaConf.register_new_resolver("walt_stages", stage_help, replace=True)
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Run the stages ``cfg.stage`` names; returns ``{stage: result}`` and writes ``stages.json``."""
+    plan = stage_plan(cfg)
+    output_dir = Path(HydraConfig.get().runtime.output_dir)
+    ctx = StageContext(store=StageStore(cfg.paths.store), output_dir=output_dir)
+    timings = {}
+    for stage in plan:
+        log.info("stage %s", stage.name)
+        started = time.perf_counter()
+        ctx.results[stage.name] = stage.run(cfg, ctx)
+        timings[stage.name] = round(time.perf_counter() - started, 3)
+    record = {"walt_version": __version__, "stages": ctx.results, "seconds": timings}
+    (output_dir / "stages.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
+    return ctx.results
+
+
+@hydra.main(version_base="1.3", config_path=config_dir(), config_name="train")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

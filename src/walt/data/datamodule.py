@@ -1,0 +1,150 @@
+"""``WaltDataModule``: the LightningDataModule every training task shares."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from typing import Any
+
+import lightning as L
+from lightning.fabric.utilities.seed import pl_worker_init_function
+from torch.utils.data import DataLoader
+
+from walt.data.dataset import SceneDataset, collate_scenes
+from walt.data.index import SceneFilter
+from walt.data.navsim import ReadPolicy
+from walt.data.sampler import GlobalPermutationSampler
+from walt.data.splits import Split, SplitSpec, build_split, check_disjoint
+from walt.data.tokens import TokenSource
+from walt.utils.keyed_random import keyed_generator
+
+SPLITS = ("train", "val", "test")
+
+
+class WaltDataModule(L.LightningDataModule):
+    """Train / val / test scene datasets from NAVSIM-format logs.
+
+    Args:
+        splits: ``{name: SplitSpec fields or None}`` for ``train``, ``val``, ``test``; a ``None``
+            split is absent. The splits must not share a log.
+        index_dir: where scene-index caches are kept (``None``: no cache).
+        batch_size: the *global* training batch; each of R ranks loads ``batch_size / R``.
+        eval_batch_size: global batch for val/test (default: ``batch_size``).
+        num_workers: DataLoader worker processes per rank.
+        num_history_frames, num_future_frames, has_route: navsim's scene filter.
+        strict, skip_bad, skip_irregular, spacing_tolerance_s: the :class:`ReadPolicy`.
+        index_workers: processes used to parse logs when an index is (re)built.
+        seed: keys the per-epoch permutation of the training set.
+        token_source: world-model tokens (``wm_tokens`` in every sample) or ``None``.
+    """
+
+    def __init__(
+        self,
+        splits: Mapping[str, Mapping[str, Any] | SplitSpec | None],
+        index_dir: str | None = None,
+        batch_size: int = 64,
+        eval_batch_size: int | None = None,
+        num_workers: int = 0,
+        num_history_frames: int = 4,
+        num_future_frames: int = 10,
+        has_route: bool = True,
+        strict: bool = False,
+        skip_bad: bool = False,
+        skip_irregular: bool = False,
+        spacing_tolerance_s: float = 0.1,
+        index_workers: int = 0,
+        seed: int = 0,
+        token_source: TokenSource | None = None,
+        progress: bool = True,
+    ):
+        super().__init__()
+        unknown = set(splits) - set(SPLITS)
+        if unknown:
+            raise ValueError(f"unknown split name(s) {sorted(unknown)}; expected a subset of {SPLITS}")
+        self.specs = {
+            name: spec if isinstance(spec, SplitSpec) else SplitSpec(**dict(spec))
+            for name, spec in splits.items()
+            if spec is not None
+        }
+        if not self.specs:
+            raise ValueError("WaltDataModule needs at least one split")
+        self.index_dir = index_dir
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size or batch_size)
+        self.num_workers = int(num_workers)
+        self.scene_filter = SceneFilter(num_history_frames, num_future_frames, None, has_route)
+        self.policy = ReadPolicy(strict, skip_bad, skip_irregular, spacing_tolerance_s)
+        self.index_workers = int(index_workers)
+        self.seed = int(seed)
+        self.token_source = token_source
+        self.progress = progress
+        self.splits: dict[str, Split] = {}
+        self.datasets: dict[str, SceneDataset] = {}
+
+    # -------------------------------------------------------------- setup
+
+    def build_splits(self) -> dict[str, Split]:
+        """Index every split (cached) and check that no two share a log."""
+        splits = {
+            name: build_split(name, spec, self.scene_filter, self.policy, self.index_dir, self.index_workers,
+                              self.progress)
+            for name, spec in self.specs.items()
+        }
+        check_disjoint(splits)
+        return splits
+
+    def prepare_data(self) -> None:
+        # runs once per node before setup: builds the index caches the other ranks then only load
+        self.build_splits()
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.splits:
+            return
+        self.splits = self.build_splits()
+        self.datasets = {name: SceneDataset(s.index, name, self.token_source) for name, s in self.splits.items()}
+
+    # -------------------------------------------------------------- loaders
+
+    def _world(self) -> tuple[int, int]:
+        trainer = getattr(self, "trainer", None)
+        if trainer is None:
+            return 1, 0
+        return trainer.world_size, trainer.global_rank
+
+    def _per_rank(self, global_batch: int, world: int, what: str) -> int:
+        if global_batch % world:
+            raise ValueError(f"{what}={global_batch} is not divisible by the {world} ranks")
+        return global_batch // world
+
+    def dataset(self, split: str) -> SceneDataset:
+        if split not in self.datasets:
+            configured = sorted(self.datasets) or "none yet: call setup()"
+            raise KeyError(f"split '{split}' is not configured (configured: {configured})")
+        return self.datasets[split]
+
+    def _loader(self, split: str, batch_size: int, sampler=None) -> DataLoader:
+        world, rank = self._world()
+        return DataLoader(
+            self.dataset(split),
+            batch_size=batch_size,
+            sampler=sampler,
+            shuffle=False,
+            drop_last=sampler is not None,
+            num_workers=self.num_workers,
+            collate_fn=collate_scenes,
+            worker_init_fn=functools.partial(pl_worker_init_function, rank=rank) if self.num_workers else None,
+            generator=keyed_generator(self.seed, "dataloader", split, rank),
+            persistent_workers=self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        world, rank = self._world()
+        per_rank = self._per_rank(self.batch_size, world, "data.batch_size")
+        sampler = GlobalPermutationSampler(self.dataset("train"), per_rank, world, rank, self.seed)
+        return self._loader("train", per_rank, sampler)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", self._per_rank(self.eval_batch_size, self._world()[0], "data.eval_batch_size"))
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", self._per_rank(self.eval_batch_size, self._world()[0], "data.eval_batch_size"))

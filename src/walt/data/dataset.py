@@ -1,0 +1,72 @@
+"""The scene dataset: samples read from the scene index arrays, whole batches at a time."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from walt.data.index import SceneIndex
+from walt.data.tokens import TokenSource
+
+TENSOR_FIELDS = {  # index field -> dtype in the sample
+    "trajectory": torch.float32,
+    "future": torch.float32,
+    "history": torch.float32,
+    "ego_status": torch.float32,
+    "behavior": torch.int64,
+    "braking": torch.bool,
+    "curve": torch.bool,
+}
+
+
+class SceneDataset(Dataset):
+    """Samples of one split (the sample dict of the design's data contract).
+
+    ``__getitems__`` serves a whole batch with one fancy-index per array, so the DataLoader never
+    builds per-sample dicts; ``__getitem__`` is the same path for a single row.
+    """
+
+    def __init__(self, index: SceneIndex, split: str, token_source: TokenSource | None = None):
+        self.index = index
+        self.split = split
+        self.token_source = token_source
+        self._log_names = index.log_names
+        self._token_rows = token_source.rows(index.tokens) if token_source is not None else None
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitems__(self, indices: Sequence[int]) -> dict[str, Any]:
+        rows = np.asarray(indices, dtype=np.int64)
+        a = self.index.arrays
+        batch: dict[str, Any] = {
+            "token": a["token"][rows].tolist(),
+            "log_name": self._log_names[rows].tolist(),
+            "scene_idx": torch.from_numpy(rows.copy()),
+        }
+        for key, dtype in TENSOR_FIELDS.items():
+            batch[key] = torch.from_numpy(a[key][rows]).to(dtype)
+        if self._token_rows is not None:
+            batch["wm_tokens"] = torch.from_numpy(np.ascontiguousarray(self.token_source.read(self._token_rows[rows])))
+        return batch
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"scene {i} out of range for split '{self.split}' with {len(self)} scenes")
+        batch = self.__getitems__([i % len(self)])
+        return {k: v[0] for k, v in batch.items()}
+
+
+def collate_scenes(batch: dict[str, Any] | list[dict[str, Any]]) -> dict[str, Any]:
+    """Collate for scene samples: a batch from ``__getitems__`` passes through, a list is stacked."""
+    if isinstance(batch, dict):
+        return batch
+    out: dict[str, Any] = {}
+    for key in batch[0]:
+        values = [sample[key] for sample in batch]
+        out[key] = torch.stack(values) if isinstance(values[0], torch.Tensor) else list(values)
+    return out

@@ -1,0 +1,29 @@
+"""NAVSIM / OpenScene log I/O and scene cutting (navsim's conventions, restated)."""
+
+from walt.data.navsim.errors import LogFormatError
+from walt.data.navsim.pickle_io import RestrictedUnpickler, read_log, write_log
+from walt.data.navsim.scene import (
+    CutLog,
+    LogArrays,
+    LogReport,
+    ReadPolicy,
+    Scene,
+    cut_log,
+    parse_frames,
+    scenes_from_log,
+)
+
+__all__ = [
+    "CutLog",
+    "LogArrays",
+    "LogFormatError",
+    "LogReport",
+    "ReadPolicy",
+    "RestrictedUnpickler",
+    "Scene",
+    "cut_log",
+    "parse_frames",
+    "read_log",
+    "scenes_from_log",
+    "write_log",
+]

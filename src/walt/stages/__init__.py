@@ -1,0 +1,20 @@
+"""Stages of the pipeline, their registry and the stage store.
+
+Importing this package registers every stage; each stage lives in its own module.
+"""
+
+from walt.stages import data  # noqa: F401  (registers stage "data")
+from walt.stages.registry import STAGES, Stage, StageContext, get_stage, register_stage, stage_help, stage_plan
+from walt.stages.store import StageEntry, StageStore
+
+__all__ = [
+    "STAGES",
+    "Stage",
+    "StageContext",
+    "StageEntry",
+    "StageStore",
+    "get_stage",
+    "register_stage",
+    "stage_help",
+    "stage_plan",
+]

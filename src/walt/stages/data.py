@@ -1,0 +1,70 @@
+"""Stage ``data``: index every split's logs and summarise them (scenes, behaviours, ranges, problems)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from typing import Any
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from walt.stages.registry import StageContext, register_stage
+from walt.utils.hashing import config_hash
+
+log = logging.getLogger(__name__)
+
+# data config keys that decide which scenes exist (batch sizes and workers do not)
+SCENE_KEYS = ("splits", "num_history_frames", "num_future_frames", "has_route", "strict", "skip_bad",
+              "skip_irregular", "spacing_tolerance_s")
+
+
+@register_stage("data", help="index the logs of every split and summarise them", order=0)
+def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
+    from walt.data.summary import plot_summary, summarize, summary_markdown
+
+    datamodule = instantiate(cfg.data)
+    splits = datamodule.build_splits()
+    data_cfg = OmegaConf.to_container(cfg.data, resolve=True)
+    logs = {name: [(e.name, e.size, e.mtime_ns) for e in s.index.logs] for name, s in splits.items()}
+    entry = ctx.store.entry("data", {k: data_cfg[k] for k in SCENE_KEYS}, {"logs": config_hash(logs)})
+    if not entry.is_complete():
+        with entry.build() as work:
+            summary = summarize(splits)
+            (work / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            (work / "summary.md").write_text(summary_markdown(summary))
+            plot_summary(splits, work / "summary.png")
+    summary = json.loads((entry.path / "summary.json").read_text())
+    for name in ("summary.md", "summary.png"):
+        shutil.copy2(entry.path / name, ctx.output_dir / f"data_{name}")
+    _print(summary)
+    log.info("data summary: %s", entry.path / "summary.md")
+    return {"path": str(entry.path), "hash": entry.hash,
+            "scenes": {name: s["scenes"] for name, s in summary.items()}}
+
+
+def _print(summary: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from walt.data.behavior import BEHAVIOR_CLASSES
+
+    names = list(summary)
+    table = Table(title="walt data summary")
+    table.add_column("")
+    for n in names:
+        table.add_column(n, justify="right")
+    for key in ("logs", "scenes"):
+        table.add_row(key, *(str(summary[n][key]) for n in names))
+    for cls in (*BEHAVIOR_CLASSES, "other"):
+        table.add_row(cls, *(str(summary[n]["behavior"][cls]) for n in names))
+    for n in names:
+        p = summary[n]["problems"]
+        if p["short_logs"] or p["irregular_gaps"] or p["bad_scenes_skipped"] or p["irregular_scenes_skipped"]:
+            log.warning(
+                "split %s: %d short log(s), %d log(s) with irregular spacing, %d bad and %d irregular scene(s) "
+                "skipped (see summary.md)", n, len(p["short_logs"]), len(p["irregular_gaps"]),
+                len(p["bad_scenes_skipped"]), p["irregular_scenes_skipped"],
+            )
+    Console().print(table)

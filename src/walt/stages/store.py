@@ -1,0 +1,93 @@
+"""The stage store: ``<root>/<stage>/<hash>/``, one immutable folder per distinct stage config.
+
+A stage output is keyed by the hash of exactly the config that determines it and of the hashes
+of the stage outputs it consumes, so every run, variant and seed that needs the same output
+shares one copy. A folder is built under ``<hash>.partial/`` (kept across interruptions, so a
+stage can resume from what it already wrote) and renamed to ``<hash>/`` only once complete, with
+``stage.json`` recording what made it. An exclusive lock keeps two processes from building the
+same entry at once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import shutil
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+from walt import __version__
+from walt.utils.hashing import canonical_json, config_hash
+from walt.utils.io import atomic_write_json
+
+MANIFEST = "stage.json"
+
+
+class StageEntry:
+    """One keyed output folder of a stage."""
+
+    def __init__(self, root: Path, stage: str, config: Any, inputs: Mapping[str, str]):
+        self.stage = stage
+        self.config = json.loads(canonical_json(config))
+        self.inputs = dict(sorted(inputs.items()))
+        self.hash = config_hash({"stage": stage, "config": self.config, "inputs": self.inputs})
+        self.path = root / stage / self.hash
+        self.partial_path = root / stage / f"{self.hash}.partial"
+        self._lock_path = root / stage / f"{self.hash}.lock"
+
+    def is_complete(self) -> bool:
+        return (self.path / MANIFEST).is_file()
+
+    def manifest(self) -> dict:
+        with open(self.path / MANIFEST) as f:
+            return json.load(f)
+
+    @contextlib.contextmanager
+    def build(self, restart: bool = False) -> Iterator[Path]:
+        """Yield the work folder; on success it becomes ``self.path`` with its manifest.
+
+        The work folder keeps what an interrupted earlier build wrote (``restart=True`` clears it).
+        On an exception it is left in place for the next attempt.
+        """
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self._lock_path, "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                if self.is_complete():
+                    raise FileExistsError(f"{self.path} is already complete")
+                if restart and self.partial_path.exists():
+                    shutil.rmtree(self.partial_path)
+                self.partial_path.mkdir(exist_ok=True)
+                started = time.time()
+                yield self.partial_path
+                atomic_write_json(
+                    self.partial_path / MANIFEST,
+                    {
+                        "stage": self.stage,
+                        "hash": self.hash,
+                        "config": self.config,
+                        "inputs": self.inputs,
+                        "walt_version": __version__,
+                        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                        "build_seconds": round(time.time() - started, 3),
+                    },
+                )
+                if self.path.exists():  # an incomplete leftover without manifest
+                    shutil.rmtree(self.path)
+                os.replace(self.partial_path, self.path)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+class StageStore:
+    """Keyed stage outputs under ``root``."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root).expanduser().resolve()
+
+    def entry(self, stage: str, config: Any, inputs: Mapping[str, str] | None = None) -> StageEntry:
+        return StageEntry(self.root, stage, config, inputs or {})

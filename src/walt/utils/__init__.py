@@ -1,0 +1,1 @@
+"""Small helpers shared by every part of walt: atomic file writes, hashing, keyed randomness."""

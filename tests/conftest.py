@@ -1,0 +1,36 @@
+"""Shared fixtures: one tiny NAVSIM-format data root per test session."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from helpers import write_toy_logs
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+TRAIN_LOGS = [f"train_{i:02d}" for i in range(6)]
+VAL_LOGS = [f"val_{i:02d}" for i in range(2)]
+TEST_LOGS = [f"test_{i:02d}" for i in range(3)]
+N_FRAMES = 40  # 27 scenes per log with frame_interval = 1
+
+
+@pytest.fixture(scope="session")
+def openscene_root(tmp_path_factory) -> Path:
+    """``<root>/navsim_logs/{trainval,test}/*.pkl`` of kinematic toy drives."""
+    root = tmp_path_factory.mktemp("openscene")
+    logs = root / "navsim_logs"
+    write_toy_logs(logs, "trainval", TRAIN_LOGS + VAL_LOGS, N_FRAMES, seed=0)
+    write_toy_logs(logs, "test", TEST_LOGS, N_FRAMES, seed=100)
+    return root
+
+
+@pytest.fixture(scope="session")
+def split_specs(openscene_root) -> dict:
+    logs = openscene_root / "navsim_logs"
+    return {
+        "train": {"logs_dir": str(logs / "trainval"), "logs": TRAIN_LOGS},
+        "val": {"logs_dir": str(logs / "trainval"), "logs": VAL_LOGS},
+        "test": {"logs_dir": str(logs / "test")},
+    }

@@ -1,0 +1,108 @@
+"""Log pickles: round trip, numpy-1 pickles, and a restricted unpickler that runs nothing."""
+
+import os
+import pickle
+
+import numpy as np
+import pytest
+from helpers import straight_frames
+
+from walt.data.navsim import LogFormatError, read_log, write_log
+
+
+def _assert_equal(a, b):
+    assert type(a) is type(b)
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _assert_equal(a[k], b[k])
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _assert_equal(x, y)
+    elif isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    else:
+        assert a == b
+
+
+_assert_frames_equal = _assert_equal
+
+
+def test_round_trip(tmp_path):
+    frames = straight_frames(16)
+    write_log(tmp_path / "a.pkl", frames)
+    _assert_frames_equal(read_log(tmp_path / "a.pkl"), frames)
+    assert [p.name for p in tmp_path.iterdir()] == ["a.pkl"]  # no temporary files left
+
+
+@pytest.mark.parametrize("protocol", [2, 3, 4, 5])
+def test_every_pickle_protocol_reads(tmp_path, protocol):
+    frames = straight_frames(3)
+    frames[0]["extra"] = {"scalar": np.float64(2.5), "ids": {1, 2}, "names": np.array(["car", "bus"]), "b": b"\x00"}
+    (tmp_path / "p.pkl").write_bytes(pickle.dumps(frames, protocol=protocol))
+    out = read_log(tmp_path / "p.pkl")
+    _assert_frames_equal(out, frames)
+    assert out[0]["extra"]["ids"] == {1, 2} and out[0]["extra"]["scalar"] == 2.5
+
+
+def test_numpy1_style_pickle_reads(tmp_path):
+    frames = straight_frames(4)
+    data = pickle.dumps(frames, protocol=2).replace(b"numpy._core", b"numpy.core")
+    assert b"numpy.core.multiarray" in data and b"numpy._core" not in data
+    (tmp_path / "old.pkl").write_bytes(data)
+    _assert_frames_equal(read_log(tmp_path / "old.pkl"), frames)
+
+
+class _Evil:
+    def __init__(self, target):
+        self.target = target
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.target}",))
+
+
+class _EvalEvil:
+    def __reduce__(self):
+        return (eval, ("__import__('os').getcwd()",))
+
+
+@pytest.mark.parametrize("payload", ["system", "eval"])
+def test_restricted_unpickler_refuses_code(tmp_path, payload):
+    marker = tmp_path / "pwned"
+    evil = _Evil(marker) if payload == "system" else _EvalEvil()
+    frames = straight_frames(2)
+    frames[1]["anns"] = evil
+    path = tmp_path / "evil.pkl"
+    path.write_bytes(pickle.dumps(frames))
+    with pytest.raises(LogFormatError) as err:
+        read_log(path)
+    assert str(path) in str(err.value) and "refusing to load global" in str(err.value)
+    assert ("system" in str(err.value)) if payload == "system" else ("eval" in str(err.value))
+    assert not marker.exists()
+
+
+def test_not_a_list_and_truncated(tmp_path):
+    (tmp_path / "dict.pkl").write_bytes(pickle.dumps({"token": "x"}))
+    with pytest.raises(LogFormatError, match=r"dict\.pkl: holds a dict"):
+        read_log(tmp_path / "dict.pkl")
+    data = pickle.dumps(straight_frames(4))
+    (tmp_path / "cut.pkl").write_bytes(data[: len(data) // 2])
+    with pytest.raises(LogFormatError, match=r"cut\.pkl: corrupt pickle"):
+        read_log(tmp_path / "cut.pkl")
+    (tmp_path / "mixed.pkl").write_bytes(pickle.dumps([{"token": "a"}, 3]))
+    with pytest.raises(LogFormatError, match="frame 1 is a int"):
+        read_log(tmp_path / "mixed.pkl")
+
+
+def test_write_is_atomic(tmp_path):
+    path = tmp_path / "a.pkl"
+    write_log(path, straight_frames(3))
+    before = path.read_bytes()
+    frames = straight_frames(3)
+    frames[2]["bad"] = lambda: None  # cannot be pickled: the write fails half-way
+    with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
+        write_log(path, frames)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pkl"]
