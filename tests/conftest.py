@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
+
 from helpers import write_toy_logs
 
 os.environ.setdefault("MPLBACKEND", "Agg")

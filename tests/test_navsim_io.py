@@ -5,9 +5,10 @@ import pickle
 
 import numpy as np
 import pytest
-from helpers import straight_frames
 
 from walt.data.navsim import LogFormatError, read_log, write_log
+
+from helpers import straight_frames
 
 
 def _assert_equal(a, b):

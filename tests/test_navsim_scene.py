@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
-from helpers import frames_from_poses
 
 from walt.data.navsim import scenes_from_log
 from walt.data.navsim.geometry import absolute_to_relative, quaternion_yaw, relative_to_absolute, yaw_quaternion
+
+from helpers import frames_from_poses
 
 
 def _poses_with_current(current, n=14, step=(1.0, 0.0, 0.0)):

@@ -2,13 +2,16 @@
 
 import numpy as np
 import pytest
-from helpers import T0, straight_frames
 
 from walt.data.navsim import LogFormatError, ReadPolicy, cut_log, parse_frames, scenes_from_log
 
+from helpers import T0, straight_frames
 
-@pytest.mark.parametrize(("n", "interval", "expected"), [(30, None, 2), (30, 1, 17), (30, 5, 4), (14, None, 1),
-                                                         (27, None, 1), (28, None, 2), (13, 1, 0)])
+
+@pytest.mark.parametrize(
+    ("n", "interval", "expected"),
+    [(30, None, 2), (30, 1, 17), (30, 5, 4), (14, None, 1), (27, None, 1), (28, None, 2), (13, 1, 0)],
+)
 def test_window_counts(n, interval, expected):
     # windows frames[i : i + 14] for i = 0, interval, ...; incomplete windows dropped
     assert len(scenes_from_log(straight_frames(n), frame_interval=interval)) == expected
@@ -95,7 +98,8 @@ def test_bad_frames_name_file_scene_and_problem(corrupt, message):
     corrupt(frames[8])
     arrays = parse_frames(frames, "bad.pkl")
     # frame 8 is in windows 0 ... 6 of frame_interval 1; the first of them is the scene of frame 3
-    with pytest.raises(LogFormatError, match=rf"bad\.pkl: scene {frames[3]['token']}: frame 8 of the scene .*{message}"):
+    expected = rf"bad\.pkl: scene {frames[3]['token']}: frame 8 of the scene .*{message}"
+    with pytest.raises(LogFormatError, match=expected):
         cut_log(arrays, frame_interval=1)
     cut = cut_log(arrays, frame_interval=1, policy=ReadPolicy(skip_bad=True))
     assert len(cut.report.skipped_bad) == 7 and cut.report.n_scenes == 0

@@ -13,12 +13,26 @@ from pathlib import Path
 ENV_VAR = "WALT_CONFIG_DIR"
 
 
+def _stage_help() -> str:
+    from walt.stages import stage_help
+
+    return stage_help()
+
+
+def register_resolvers() -> None:
+    """OmegaConf resolvers walt's configs use (``${walt_stages:}`` lists the registered stages)."""
+    from omegaconf import OmegaConf
+
+    OmegaConf.register_new_resolver("walt_stages", _stage_help, replace=True)
+
+
 def config_dir() -> str:
-    """Absolute path of the directory holding ``train.yaml``.
+    """Absolute path of the directory holding ``train.yaml`` (and walt's resolvers registered).
 
     Order: ``$WALT_CONFIG_DIR``; the ``walt/conf`` shipped inside a wheel; ``<checkout>/conf`` of a
     source checkout or editable install.
     """
+    register_resolvers()
     if env := os.environ.get(ENV_VAR):
         path = Path(env).expanduser().resolve()
         if not (path / "train.yaml").is_file():

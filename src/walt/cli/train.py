@@ -10,15 +10,13 @@ from typing import Any
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from walt import __version__
 from walt._conf import config_dir
-from walt.stages import StageContext, StageStore, stage_help, stage_plan
+from walt.stages import StageContext, StageStore, stage_plan
 
 log = logging.getLogger("walt")
-
-OmegaConf.register_new_resolver("walt_stages", stage_help, replace=True)
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:

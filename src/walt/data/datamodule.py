@@ -86,8 +86,9 @@ class WaltDataModule(L.LightningDataModule):
     def build_splits(self) -> dict[str, Split]:
         """Index every split (cached) and check that no two share a log."""
         splits = {
-            name: build_split(name, spec, self.scene_filter, self.policy, self.index_dir, self.index_workers,
-                              self.progress)
+            name: build_split(
+                name, spec, self.scene_filter, self.policy, self.index_dir, self.index_workers, self.progress
+            )
             for name, spec in self.specs.items()
         }
         check_disjoint(splits)

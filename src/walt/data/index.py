@@ -113,14 +113,16 @@ class SceneIndex:
     def build(
         cls,
         log_paths: Sequence[str | os.PathLike],
-        scene_filter: SceneFilter = SceneFilter(),
-        policy: ReadPolicy = ReadPolicy(),
+        scene_filter: SceneFilter | None = None,
+        policy: ReadPolicy | None = None,
         cache_dir: str | os.PathLike | None = None,
         workers: int = 0,
         progress: bool = True,
         desc: str = "indexing logs",
     ) -> SceneIndex:
         """Index ``log_paths`` (all from one directory), reusing the cache for unchanged logs."""
+        scene_filter = scene_filter or SceneFilter()
+        policy = policy or ReadPolicy()
         paths = sorted((Path(p).resolve() for p in log_paths), key=lambda p: p.stem)
         if len({p.parent for p in paths}) > 1:
             raise ValueError("SceneIndex.build expects logs of a single directory")
@@ -131,8 +133,12 @@ class SceneIndex:
         cached: dict[str, tuple[LogEntry, dict[str, np.ndarray]]] = {}
         if cache_dir is not None and paths:
             key = config_hash(
-                {"version": INDEX_VERSION, "dir": str(paths[0].parent), "filter": asdict(scene_filter),
-                 "policy": asdict(policy)}
+                {
+                    "version": INDEX_VERSION,
+                    "dir": str(paths[0].parent),
+                    "filter": asdict(scene_filter),
+                    "policy": asdict(policy),
+                }
             )
             cache_file = Path(cache_dir) / f"{paths[0].parent.name}-{key}.npz"
             cached = _load_cache(cache_file)
@@ -205,10 +211,24 @@ def _assemble(parts: list[tuple[LogEntry, dict[str, np.ndarray]]], sf: SceneFilt
 
 def _assemble_empty(sf: SceneFilter) -> dict[str, np.ndarray]:
     nh, nf = sf.num_history_frames, sf.num_future_frames
-    shapes = {"global_pose": (0, 3), "trajectory": (0, 8, 3), "future": (0, nf, 3), "history": (0, nh, 3),
-              "ego_status": (0, 8)}
-    dtypes = {"token": "<U16", "log": np.int32, "current": np.int32, "timestamp": np.int64, "global_pose": np.float64,
-              "behavior": np.int8, "braking": bool, "curve": bool, "irregular": bool}
+    shapes = {
+        "global_pose": (0, 3),
+        "trajectory": (0, 8, 3),
+        "future": (0, nf, 3),
+        "history": (0, nh, 3),
+        "ego_status": (0, 8),
+    }
+    dtypes = {
+        "token": "<U16",
+        "log": np.int32,
+        "current": np.int32,
+        "timestamp": np.int64,
+        "global_pose": np.float64,
+        "behavior": np.int8,
+        "braking": bool,
+        "curve": bool,
+        "irregular": bool,
+    }
     return {k: np.zeros(shapes.get(k, (0,)), dtype=dtypes.get(k, np.float32)) for k in FIELDS}
 
 

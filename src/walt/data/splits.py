@@ -102,8 +102,9 @@ def build_split(
     progress: bool = True,
 ) -> Split:
     """Index a split's logs and narrow it to its tokens, checking that every token was found."""
-    sf = SceneFilter(scene_filter.num_history_frames, scene_filter.num_future_frames, spec.frame_interval,
-                     scene_filter.has_route)
+    sf = SceneFilter(
+        scene_filter.num_history_frames, scene_filter.num_future_frames, spec.frame_interval, scene_filter.has_route
+    )
     paths = resolve_log_paths(spec, name)
     index = SceneIndex.build(paths, sf, policy, index_dir, workers, progress, desc=f"indexing {name} logs")
     dup = _duplicates(index.tokens)

@@ -18,8 +18,13 @@ def _range(values: np.ndarray) -> dict[str, float]:
     if values.size == 0:
         return {}
     p1, p99 = np.percentile(values, [1, 99])
-    return {"min": float(values.min()), "p1": float(p1), "mean": float(values.mean()), "p99": float(p99),
-            "max": float(values.max())}
+    return {
+        "min": float(values.min()),
+        "p1": float(p1),
+        "mean": float(values.mean()),
+        "p99": float(p99),
+        "max": float(values.max()),
+    }
 
 
 def summarize_split(split: Split) -> dict[str, Any]:
@@ -36,7 +41,8 @@ def summarize_split(split: Split) -> dict[str, Any]:
         "scenes": int(len(a["token"])),
         "frames": int(sum(r.n_frames for r in reports)),
         "scenes_per_log": {"min": int(per_log.min()), "median": float(np.median(per_log)), "max": int(per_log.max())}
-        if len(per_log) else {},
+        if len(per_log)
+        else {},
         "behavior": {name: int((behavior == i).sum()) for i, name in enumerate(BEHAVIOR_CLASSES)}
         | {"other": int((behavior == OTHER).sum())},
         "tags": {"braking": int(a["braking"].sum()), "curve": int(a["curve"].sum())},
@@ -54,8 +60,9 @@ def summarize_split(split: Split) -> dict[str, Any]:
             "irregular_gaps": {r.log_name: r.irregular_gaps for r in reports if r.irregular_gaps},
             "irregular_scenes_kept": int(a["irregular"].sum()),
             "irregular_scenes_skipped": int(sum(r.skipped_irregular for r in reports)),
-            "bad_scenes_skipped": [{"log": r.log_name, "token": t, "problem": p} for r in reports
-                                   for t, p in r.skipped_bad],
+            "bad_scenes_skipped": [
+                {"log": r.log_name, "token": t, "problem": p} for r in reports for t, p in r.skipped_bad
+            ],
             "bad_frames_outside_scenes": int(sum(r.bad_frames_outside for r in reports)),
             "no_route_windows_dropped": int(sum(r.no_route for r in reports)),
         },
@@ -72,13 +79,24 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
     for key in ("logs", "scenes", "frames"):
         lines.append(f"| {key} | " + " | ".join(str(summary[n][key]) for n in names) + " |")
     for cls in (*BEHAVIOR_CLASSES, "other"):
-        lines.append(f"| {cls} | " + " | ".join(_count_pct(summary[n]["behavior"][cls], summary[n]["scenes"])
-                                              for n in names) + " |")
+        lines.append(
+            f"| {cls} | "
+            + " | ".join(_count_pct(summary[n]["behavior"][cls], summary[n]["scenes"]) for n in names)
+            + " |"
+        )
     for tag in ("braking", "curve"):
-        lines.append(f"| tag {tag} | " + " | ".join(_count_pct(summary[n]["tags"][tag], summary[n]["scenes"])
-                                                  for n in names) + " |")
-    lines += ["", "## Target ranges (min / mean / max)", "", "| | " + " | ".join(names) + " |",
-              "|---|" + "---|" * len(names)]
+        lines.append(
+            f"| tag {tag} | "
+            + " | ".join(_count_pct(summary[n]["tags"][tag], summary[n]["scenes"]) for n in names)
+            + " |"
+        )
+    lines += [
+        "",
+        "## Target ranges (min / mean / max)",
+        "",
+        "| | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
+    ]
     for key in summary[names[0]]["ranges"]:
         cells = []
         for n in names:

@@ -16,8 +16,16 @@ from walt.utils.hashing import config_hash
 log = logging.getLogger(__name__)
 
 # data config keys that decide which scenes exist (batch sizes and workers do not)
-SCENE_KEYS = ("splits", "num_history_frames", "num_future_frames", "has_route", "strict", "skip_bad",
-              "skip_irregular", "spacing_tolerance_s")
+SCENE_KEYS = (
+    "splits",
+    "num_history_frames",
+    "num_future_frames",
+    "has_route",
+    "strict",
+    "skip_bad",
+    "skip_irregular",
+    "spacing_tolerance_s",
+)
 
 
 @register_stage("data", help="index the logs of every split and summarise them", order=0)
@@ -40,8 +48,7 @@ def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
         shutil.copy2(entry.path / name, ctx.output_dir / f"data_{name}")
     _print(summary)
     log.info("data summary: %s", entry.path / "summary.md")
-    return {"path": str(entry.path), "hash": entry.hash,
-            "scenes": {name: s["scenes"] for name, s in summary.items()}}
+    return {"path": str(entry.path), "hash": entry.hash, "scenes": {name: s["scenes"] for name, s in summary.items()}}
 
 
 def _print(summary: dict[str, Any]) -> None:
@@ -64,7 +71,11 @@ def _print(summary: dict[str, Any]) -> None:
         if p["short_logs"] or p["irregular_gaps"] or p["bad_scenes_skipped"] or p["irregular_scenes_skipped"]:
             log.warning(
                 "split %s: %d short log(s), %d log(s) with irregular spacing, %d bad and %d irregular scene(s) "
-                "skipped (see summary.md)", n, len(p["short_logs"]), len(p["irregular_gaps"]),
-                len(p["bad_scenes_skipped"]), p["irregular_scenes_skipped"],
+                "skipped (see summary.md)",
+                n,
+                len(p["short_logs"]),
+                len(p["irregular_gaps"]),
+                len(p["bad_scenes_skipped"]),
+                p["irregular_scenes_skipped"],
             )
     Console().print(table)

@@ -69,7 +69,16 @@ def read_log(path: str | os.PathLike) -> list[dict]:
             frames = RestrictedUnpickler(f).load()
     except UnsafePickleError as e:
         raise LogFormatError(path, None, f"unsafe pickle: {e}") from None
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError, IndexError, KeyError) as e:
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        ValueError,
+        TypeError,
+        AttributeError,
+        ImportError,
+        IndexError,
+        KeyError,
+    ) as e:
         raise LogFormatError(path, None, f"corrupt pickle ({type(e).__name__}: {e})") from None
     if not isinstance(frames, list):
         raise LogFormatError(path, None, f"holds a {type(frames).__name__}, expected a list of frame dicts")

@@ -295,9 +295,8 @@ def cut_log(
         g = int(np.flatnonzero(bad_gap)[0])
         hit = np.flatnonzero(keep & irregular)
         who = arrays.tokens[current[hit[0]]] if len(hit) else None
-        raise LogFormatError(
-            path, who, f"frames {g} and {g + 1} are {gaps[g] / 1e6:.3f} s apart, not 0.5 s ({report.irregular_gaps} such gaps)"
-        )
+        problem = f"frames {g} and {g + 1} are {gaps[g] / 1e6:.3f} s apart, not 0.5 s"
+        raise LogFormatError(path, who, f"{problem} ({report.irregular_gaps} such gaps)")
     if policy.skip_irregular:
         report.skipped_irregular = int((keep & irregular).sum())
         keep &= ~irregular

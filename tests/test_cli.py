@@ -1,0 +1,95 @@
+"""``walt-train`` as a user runs it: from another folder, through the console script."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+WALT_TRAIN = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
+
+
+def _run(args, cwd, env=None):
+    return subprocess.run(
+        [WALT_TRAIN, *args], cwd=cwd, capture_output=True, text=True, timeout=300, env={**os.environ, **(env or {})}
+    )
+
+
+def test_help_from_another_folder(tmp_path):
+    out = _run(["--help"], tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "walt-train" in out.stdout and "stage=<name>" in out.stdout
+    assert "data " in out.stdout and "trainer: cpu, ddp, ddp_cpu, default, gpu" in out.stdout
+    assert "scale: default, paper, tiny" in out.stdout
+
+
+def test_stage_data_from_another_folder(tmp_path, openscene_root):
+    out = _run(["stage=data", "scale=tiny", f"paths.openscene={openscene_root}", "data.progress=false"], tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    (entry,) = [p for p in (tmp_path / "walt-outputs" / "store" / "data").iterdir() if p.is_dir()]
+    summary = json.loads((entry / "summary.json").read_text())
+    # conftest: 8 trainval logs and 3 test logs of 40 frames, 27 scenes each with frame_interval = 1
+    assert summary["train"]["logs"] == 8 and summary["train"]["scenes"] == 8 * 27
+    assert summary["test"]["scenes"] == 3 * 27
+    assert sum(summary["test"]["behavior"].values()) == 3 * 27
+    assert (entry / "summary.png").stat().st_size > 1000
+    (run,) = (tmp_path / "walt-outputs" / "logs" / "data" / "runs").iterdir()
+    record = json.loads((run / "stages.json").read_text())
+    assert record["stages"]["data"]["hash"] == entry.name and (run / "data_summary.md").is_file()
+    # a second run reuses the stored summary (same hash, no second entry)
+    again = _run(["stage=data", f"paths.openscene={openscene_root}", "data.progress=false"], tmp_path)
+    assert again.returncode == 0
+    assert [p.name for p in (tmp_path / "walt-outputs" / "store" / "data").iterdir() if p.is_dir()] == [entry.name]
+
+
+def test_bad_input_fails_with_a_clear_message(tmp_path, openscene_root):
+    out = _run(["stage=nope"], tmp_path)
+    assert out.returncode != 0 and "unknown stage 'nope'; known stages: all, data" in out.stderr
+    out = _run(["stage=data", f"paths.openscene={tmp_path}/missing"], tmp_path)
+    assert out.returncode != 0 and "log directory" in out.stderr and "does not exist" in out.stderr
+
+
+@pytest.mark.slow
+def test_wheel_ships_its_configs(tmp_path):
+    """Build the wheel, install it into a bare folder and run walt-train from there."""
+    repo = Path(__file__).resolve().parents[1]
+    build = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path / "dist"),
+            str(repo),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert build.returncode == 0, build.stderr
+    (wheel,) = (tmp_path / "dist").glob("walt-*.whl")
+    target = tmp_path / "site"
+    install = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+        capture_output=True,
+        text=True,
+    )
+    assert install.returncode == 0, install.stderr
+    assert (target / "walt" / "conf" / "train.yaml").is_file()
+    code = "import walt._conf as c, walt.cli.train as t; print(c.config_dir()); t.main()"
+    out = subprocess.run(
+        [sys.executable, "-c", code, "--help"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(target)},
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0] == str(target / "walt" / "conf")
+    assert "Stages (stage=<name>)" in out.stdout
