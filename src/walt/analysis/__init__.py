@@ -1,0 +1,1 @@
+"""Representation analysis, correspondence maps, FLOPs and plots."""

@@ -1,0 +1,1 @@
+"""Plain nn.Modules and losses (tokenizer, WALT alignment, JEPA-Traj + SIGReg, planner, flow); no Lightning here."""

@@ -1,0 +1,1 @@
+"""LightningModules, one per training task; thin wrappers around walt.models."""
