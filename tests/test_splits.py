@@ -70,3 +70,11 @@ def test_name_lists_from_files(tmp_path):
 def test_unknown_split_names_are_refused(split_specs):
     with pytest.raises(ValueError, match="unknown split"):
         WaltDataModule({"training": split_specs["train"]})
+
+
+def test_evaluation_splits_use_every_window(split_specs):
+    with pytest.raises(ValueError, match="split 'test' must be cut with frame_interval=1"):
+        WaltDataModule({**split_specs, "test": {**split_specs["test"], "frame_interval": 5}})
+    dm = WaltDataModule({**split_specs, "train": {**split_specs["train"], "frame_interval": 14}}, progress=False)
+    dm.setup()
+    assert len(dm.datasets["train"]) == 6 * 2  # 40 frames: windows at 0 and 14

@@ -18,12 +18,15 @@ Rule (all quantities in the current rear-axle frame; ``p_k`` the target poses at
 6. otherwise ``straight`` (curved roads included).
 
 Tags: ``braking`` if the current speed is >= 1 m/s and some 0.5 s segment of the target is driven
->= 2 m/s slower than that; ``curve`` if the class is not a turn and ``|theta| >= 0.15 rad``.
+>= 2 m/s slower than that; ``curve`` if the class is neither a turn nor ``other`` and
+``|theta| >= 0.15 rad``.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+RULE_VERSION = 1  # bump when the rule below changes: it keys the scene-index caches
 
 BEHAVIOR_CLASSES = ("left_lane_change", "left_turn", "right_lane_change", "right_turn", "start", "straight")
 OTHER = -1

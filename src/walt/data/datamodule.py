@@ -68,6 +68,12 @@ class WaltDataModule(L.LightningDataModule):
         }
         if not self.specs:
             raise ValueError("WaltDataModule needs at least one split")
+        for name in ("val", "test"):
+            if name in self.specs and self.specs[name].frame_interval != 1:
+                raise ValueError(
+                    f"split '{name}' must be cut with frame_interval=1 (got {self.specs[name].frame_interval}): "
+                    "evaluation pairs adjacent scenes; narrow it with `logs` or `tokens` instead"
+                )
         self.index_dir = index_dir
         self.batch_size = int(batch_size)
         self.eval_batch_size = int(eval_batch_size or batch_size)
@@ -96,12 +102,13 @@ class WaltDataModule(L.LightningDataModule):
 
     def prepare_data(self) -> None:
         # runs once per node before setup: builds the index caches the other ranks then only load
-        self.build_splits()
+        self.splits = self.build_splits()
 
     def setup(self, stage: str | None = None) -> None:
-        if self.splits:
+        if self.datasets:
             return
-        self.splits = self.build_splits()
+        if not self.splits:
+            self.splits = self.build_splits()
         self.datasets = {name: SceneDataset(s.index, name, self.token_source) for name, s in self.splits.items()}
 
     # -------------------------------------------------------------- loaders

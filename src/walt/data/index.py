@@ -20,14 +20,14 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from walt.data.behavior import label_behavior
+from walt.data.behavior import RULE_VERSION, label_behavior
 from walt.data.navsim import LogFormatError, LogReport, ReadPolicy, cut_log, parse_frames, read_log
 from walt.utils.hashing import config_hash
 from walt.utils.io import atomic_open, file_fingerprint
 
 logger = logging.getLogger(__name__)
 
-INDEX_VERSION = 1
+INDEX_VERSION = 1  # bump when what is stored per scene changes
 
 # per-scene arrays, in the order they are stored
 FIELDS = (

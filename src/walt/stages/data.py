@@ -30,13 +30,16 @@ SCENE_KEYS = (
 
 @register_stage("data", help="index the logs of every split and summarise them", order=0)
 def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
+    from walt.data.behavior import RULE_VERSION
+    from walt.data.index import INDEX_VERSION
     from walt.data.summary import plot_summary, summarize, summary_markdown
 
     datamodule = instantiate(cfg.data)
     splits = datamodule.build_splits()
     data_cfg = OmegaConf.to_container(cfg.data, resolve=True)
     logs = {name: [(e.name, e.size, e.mtime_ns) for e in s.index.logs] for name, s in splits.items()}
-    entry = ctx.store.entry("data", {k: data_cfg[k] for k in SCENE_KEYS}, {"logs": config_hash(logs)})
+    key = {k: data_cfg[k] for k in SCENE_KEYS} | {"index_version": INDEX_VERSION, "behavior_rule": RULE_VERSION}
+    entry = ctx.store.entry("data", key, {"logs": config_hash(logs)})
     if not entry.is_complete():
         with entry.build() as work:
             summary = summarize(splits)
