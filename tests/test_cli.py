@@ -93,3 +93,12 @@ def test_wheel_ships_its_configs(tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stdout.splitlines()[0] == str(target / "walt" / "conf")
     assert "Stages (stage=<name>)" in out.stdout
+
+
+@pytest.mark.slow
+def test_multirun_sweeps_seeds(tmp_path, openscene_root):
+    out = _run(["-m", "stage=data", "seed=0,1", f"paths.openscene={openscene_root}", "data.progress=false"], tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    (sweep,) = (tmp_path / "walt-outputs" / "logs" / "data" / "multiruns").iterdir()
+    assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == ["seed=0", "seed=1"]
+    assert all((sweep / f"seed={s}" / "stages.json").is_file() for s in (0, 1))

@@ -8,7 +8,8 @@ job:
   chdir: false
   config:
     override_dirname:
-      exclude_keys: [stage, trainer, trainer.devices, trainer.strategy, paths.root, paths.store]
+      exclude_keys: [stage, trainer, trainer.devices, trainer.strategy, paths.root, paths.store, paths.openscene,
+        paths.log_dir, data.progress, data.index_workers, data.num_workers]
 help:
   app_name: walt-train
   header: |

@@ -1,5 +1,5 @@
 # Everything walt writes lives under `root` (override with WALT_HOME or paths.root=...).
-root: ${oc.env:WALT_HOME,${hydra:runtime.cwd}/walt-outputs}
+root: ${oc.env:WALT_HOME,${walt_cwd:}/walt-outputs}
 store: ${paths.root}/store        # the stage store: <stage>/<config hash>/, shared by all runs
 log_dir: ${paths.root}/logs       # Hydra run and sweep folders
 output_dir: ${hydra:runtime.output_dir}

@@ -20,10 +20,15 @@ def _stage_help() -> str:
 
 
 def register_resolvers() -> None:
-    """OmegaConf resolvers walt's configs use (``${walt_stages:}`` lists the registered stages)."""
+    """OmegaConf resolvers walt's configs use.
+
+    ``${walt_stages:}`` lists the registered stages; ``${walt_cwd:}`` is the folder walt-train
+    was started in (unlike ``${hydra:runtime.cwd}`` it also resolves while Hydra sets up a sweep).
+    """
     from omegaconf import OmegaConf
 
     OmegaConf.register_new_resolver("walt_stages", _stage_help, replace=True)
+    OmegaConf.register_new_resolver("walt_cwd", os.getcwd, replace=True)
 
 
 def config_dir() -> str:

@@ -135,6 +135,7 @@ class SceneIndex:
             key = config_hash(
                 {
                     "version": INDEX_VERSION,
+                    "behavior_rule": RULE_VERSION,
                     "dir": str(paths[0].parent),
                     "filter": asdict(scene_filter),
                     "policy": asdict(policy),

@@ -274,20 +274,16 @@ def cut_log(
     windows = starts[:, None] + np.arange(num_frames)  # (W, T)
     bad_frames = np.zeros(n, dtype=bool)
     bad_frames[list(arrays.problems)] = True
-    used = np.zeros(n, dtype=bool)
-    for w in np.flatnonzero(keep):
-        bad = windows[w][bad_frames[windows[w]]]
-        if len(bad) == 0:
-            continue
-        j = int(bad[0])
+    for w in np.flatnonzero(keep & bad_frames[windows].any(axis=1)):
+        j = int(windows[w][bad_frames[windows[w]]][0])
         scene_token = arrays.tokens[current[w]]
         problem = f"frame {j - starts[w]} of the scene ({arrays.tokens[j]}): {arrays.problems[j]}"
         if not policy.skip_bad:
             raise LogFormatError(path, scene_token, problem)
         report.skipped_bad.append((scene_token, problem))
         keep[w] = False
-    for w in np.flatnonzero(keep):
-        used[windows[w]] = True
+    used = np.zeros(n, dtype=bool)
+    used[windows[keep].ravel()] = True
     report.bad_frames_outside = int((bad_frames & ~used).sum())
 
     irregular = bad_gap[windows[:, :-1]].any(axis=1) if n > 1 else np.zeros(len(starts), bool)
