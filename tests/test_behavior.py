@@ -80,3 +80,20 @@ def test_braking_tag():
     label, braking, _ = _label(_traj(x, 0 * T, 0 * T), v0)
     assert label == CLASS_INDEX["straight"] and braking
     assert not _label(_traj(v0 * T - 0.1 * T**2, 0 * T, 0 * T), v0)[1]  # mild slowing is not braking
+
+
+def test_u_turn_keeps_its_side():
+    # a left U-turn of radius 5 m at 4.5 m/s: 3.6 rad of heading change, wrapped to -2.7 rad in the poses
+    traj = _arc(5.0, 4.5)
+    traj[..., 2] = np.arctan2(np.sin(traj[..., 2]), np.cos(traj[..., 2]))
+    assert traj[0, -1, 2] < 0 and traj[0, -1, 0] < 0  # it ends behind the start, facing back
+    assert _label(traj, 4.5)[0] == CLASS_INDEX["left_turn"]
+
+
+def test_curve_tag_is_for_bends_not_turns():
+    assert not _label(_arc(15.0, 6.0), 6.0)[2]  # a turn is not a curve
+    still = np.zeros((1, 4, 3))
+    phi = 0.3 * (T / 4.0) ** 2  # pulling away from a stop along a bend
+    x = 0.75 * T**2
+    label, _, curve = _label(_traj(x * np.cos(phi), x * np.sin(phi) / 3, phi), 0.0, history=still)
+    assert label == CLASS_INDEX["start"] and curve

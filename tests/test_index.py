@@ -8,7 +8,7 @@ import pytest
 import walt.data.index as index_mod
 from walt.data.behavior import label_behavior
 from walt.data.index import SceneFilter, SceneIndex
-from walt.data.navsim import read_log, scenes_from_log, write_log
+from walt.data.navsim import LogFormatError, read_log, scenes_from_log, write_log
 
 from helpers import straight_frames, write_toy_logs
 
@@ -84,3 +84,41 @@ def test_select_keeps_order_and_drops_empty_logs(logs):
     sub = index.select(np.array([20, 21, 40]))
     assert [e.name for e in sub.logs] == ["b_log", "c_log"] and sub.log_names.tolist() == ["b_log"] * 2 + ["c_log"]
     assert sub.tokens.tolist() == index.tokens[[20, 21, 40]].tolist()
+
+
+def test_rewrite_with_restored_mtime_is_detected(logs, tmp_path):
+    cache = tmp_path / "idx"
+    first = SceneIndex.build(logs, cache_dir=cache, progress=False)
+    path = next(p for p in logs if p.stem == "a_log")
+    st = path.stat()
+    frames = read_log(path)
+    for f in frames:  # same size, new content: shift every pose by 1 m
+        f["ego2global_translation"] = f["ego2global_translation"] + np.array([1.0, 0.0, 0.0])
+    write_log(path, frames)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))  # what cp -p / rsync -a / tar do
+    assert path.stat().st_size == st.st_size and path.stat().st_mtime_ns == st.st_mtime_ns
+    again = SceneIndex.build(logs, cache_dir=cache, progress=False)
+    np.testing.assert_array_equal(again.arrays["global_pose"][:2, 0], first.arrays["global_pose"][:2, 0] + 1.0)
+
+
+def test_truncated_cache_is_rebuilt(logs, tmp_path, caplog):
+    cache = tmp_path / "idx"
+    SceneIndex.build(logs, cache_dir=cache, progress=False)
+    (cache_file,) = cache.iterdir()
+    cache_file.write_bytes(cache_file.read_bytes()[:200])
+    assert len(SceneIndex.build(logs, cache_dir=cache, progress=False)) == 6
+    assert "unreadable" in caplog.text
+
+
+def test_select_needs_increasing_rows(logs):
+    index = SceneIndex.build(logs, progress=False)
+    with pytest.raises(ValueError, match="increasing rows"):
+        index.select(np.array([3, 1]))
+
+
+def test_values_beyond_float32_are_an_error(tmp_path):
+    frames = straight_frames(14, log_name="huge")
+    frames[8]["ego2global_translation"] = np.array([1e39, 0.0, 0.0])
+    write_log(tmp_path / "huge.pkl", frames)
+    with pytest.raises(LogFormatError, match=rf"huge\.pkl: scene {frames[3]['token']}: trajectory does not fit"):
+        SceneIndex.build([tmp_path / "huge.pkl"], progress=False)

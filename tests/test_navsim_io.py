@@ -107,3 +107,63 @@ def test_write_is_atomic(tmp_path):
         write_log(path, frames)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pkl"]
+
+
+FORGED = r"""
+import pickle, sys
+import numpy as np
+from numpy._core.multiarray import _reconstruct, scalar
+from walt.data.navsim import LogFormatError, read_log
+
+class ForgedDtype:  # an object dtype whose pickled state strips the reference-counting flags
+    def __reduce__(self):
+        return (np.dtype, ("O8", False, True), (3, "|", None, None, None, -1, -1, 0))
+
+class Structured:
+    def __reduce__(self):
+        return (np.dtype, ("V8", False, True), (3, "|", None, ("a",), {"a": (np.dtype("O"), 0)}, 8, 1, 0))
+
+class Array:
+    def __init__(self, dtype):
+        self.dtype = dtype
+    def __reduce__(self):
+        data = (0x41414141).to_bytes(8, "little")
+        return (_reconstruct, (np.ndarray, (0,), b"b"), (1, (1,), self.dtype, False, data))
+
+class Scalar:
+    def __reduce__(self):
+        return (scalar, (ForgedDtype(), (0x41414141).to_bytes(8, "little")))
+
+for payload, what in [(Array(ForgedDtype()), "forged flags"), (Array(Structured()), "structured dtype"),
+                      (Scalar(), "forged flags")]:
+    path = sys.argv[1]
+    with open(path, "wb") as f:
+        pickle.dump([{"token": "t", "ego2global_translation": payload}], f)
+    try:
+        frames = read_log(path)
+    except LogFormatError as e:
+        assert what in str(e) and path in str(e), str(e)
+    else:
+        raise SystemExit("a forged dtype was accepted")
+print("refused")
+"""
+
+
+def test_forged_numpy_dtypes_are_refused_without_crashing(tmp_path):
+    import subprocess
+    import sys
+
+    # in a subprocess: if the check failed, numpy would read attacker bytes as pointers and crash
+    out = subprocess.run([sys.executable, "-c", FORGED, str(tmp_path / "forged.pkl")], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "refused", out.stderr
+
+
+def test_object_arrays_of_safe_values_read(tmp_path):
+    frames = straight_frames(2)
+    frames[0]["names"] = np.array(["car", None, 3], dtype=object)
+    frames[0]["nested"] = np.array([np.zeros(2), np.ones(3)], dtype=object)
+    (tmp_path / "o.pkl").write_bytes(pickle.dumps(frames))
+    out = read_log(tmp_path / "o.pkl")
+    assert type(out[0]["names"]) is np.ndarray and out[0]["names"].tolist() == ["car", None, 3]
+    assert type(out[0]["nested"][1]) is np.ndarray and out[0]["nested"][1].tolist() == [1.0, 1.0, 1.0]
+    assert type(out[1]["can_bus"]) is np.ndarray  # plain arrays, not the unpickler's checked subclass

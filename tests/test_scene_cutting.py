@@ -119,3 +119,34 @@ def test_frames_of_several_logs_are_refused():
     frames[5]["log_name"] = "other"
     with pytest.raises(LogFormatError, match="several logs"):
         parse_frames(frames, "x.pkl")
+
+
+@pytest.mark.parametrize(
+    ("corrupt", "message"),
+    [
+        (lambda f: f.__setitem__("driving_command", np.array([0, 1, 1, 0])), "is not one-hot"),
+        (lambda f: f.__setitem__("driving_command", np.zeros(4)), "is not one-hot"),
+        (lambda f: f.__setitem__("timestamp", True), "timestamp is a bool"),
+        (lambda f: f.__setitem__("timestamp", 2**70), "outside 0"),
+        (lambda f: f.__setitem__("log_name", 7), "log_name is a int"),
+    ],
+)
+def test_more_malformed_fields(corrupt, message):
+    frames = straight_frames(14)
+    corrupt(frames[5])
+    with pytest.raises(LogFormatError, match=message):
+        cut_log(parse_frames(frames, "x.pkl"))
+
+
+def test_repeated_frame_tokens_are_malformed():
+    frames = straight_frames(14)
+    frames[9]["token"] = frames[2]["token"]
+    with pytest.raises(LogFormatError, match=rf"frame 9 of the scene .*token {frames[2]['token']} is also frame 2"):
+        cut_log(parse_frames(frames, "dup.pkl"))
+
+
+def test_malformed_frames_of_a_short_log_are_counted():
+    frames = straight_frames(10)
+    frames[4]["ego2global_translation"] = np.full(3, np.nan)
+    report = cut_log(parse_frames(frames)).report
+    assert report.short and report.bad_frames_outside == 1

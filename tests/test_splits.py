@@ -4,10 +4,11 @@ import pytest
 
 from walt.data import WaltDataModule
 from walt.data.index import SceneFilter
-from walt.data.navsim import ReadPolicy
+from walt.data.navsim import ReadPolicy, write_log
 from walt.data.splits import SplitSpec, build_split, check_disjoint, load_names
 
 from conftest import TRAIN_LOGS, VAL_LOGS
+from helpers import straight_frames
 
 
 def _split(name, spec):
@@ -78,3 +79,12 @@ def test_evaluation_splits_use_every_window(split_specs):
     dm = WaltDataModule({**split_specs, "train": {**split_specs["train"], "frame_interval": 14}}, progress=False)
     dm.setup()
     assert len(dm.datasets["train"]) == 6 * 2  # 40 frames: windows at 0 and 14
+
+
+def test_problems_are_logged_when_a_split_is_built(tmp_path, caplog):
+    (tmp_path / "logs").mkdir()
+    write_log(tmp_path / "logs" / "short.pkl", straight_frames(8, log_name="short"))
+    write_log(tmp_path / "logs" / "ok.pkl", straight_frames(20, log_name="ok"))
+    split = _split("test", {"logs_dir": str(tmp_path / "logs")})
+    assert split.log_names == ["ok", "short"] and len(split.index) == 7
+    assert "split 'test': 1 short log(s) without scenes" in caplog.text

@@ -5,9 +5,10 @@ standing still, reversing and anything the rule cannot call, and is excluded fro
 The embedded world records the manoeuvre it drove; this rule is what labels real logs.
 
 Rule (all quantities in the current rear-axle frame; ``p_k`` the target poses at 0.5 k s,
-``p_0 = 0``; ``L`` the length of the polyline ``p_0 ... p_8``; ``theta``, ``x``, ``y`` those of ``p_8``):
+``p_0 = 0``; ``L`` the length of the polyline ``p_0 ... p_8``; ``x``, ``y`` those of ``p_8`` and
+``theta`` the heading change from ``p_0`` to ``p_8``, unwrapped so that U-turns keep their side):
 
-1. reversing, ``x < -0.5 m``                                             -> other
+1. reversing: the segments, projected on the heading at their start, sum to < -0.5 m -> other
 2. ``start``: current speed < 0.5 m/s, under 1.0 m driven over the 1.5 s history, ``L >= 2 m``
 3. standing, ``L < 2 m``                                                 -> other
 4. turn, ``|theta| >= 0.5 rad`` (about 29 deg)                           -> left_turn / right_turn by sign
@@ -18,8 +19,8 @@ Rule (all quantities in the current rear-axle frame; ``p_k`` the target poses at
 6. otherwise ``straight`` (curved roads included).
 
 Tags: ``braking`` if the current speed is >= 1 m/s and some 0.5 s segment of the target is driven
->= 2 m/s slower than that; ``curve`` if the class is neither a turn nor ``other`` and
-``|theta| >= 0.15 rad``.
+>= 2 m/s slower than that; ``curve`` if ``0.15 <= |theta| < 0.5 rad`` and the class is not
+``other`` (bends of the road, not turns).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ BEHAVIOR_CLASSES = ("left_lane_change", "left_turn", "right_lane_change", "right
 OTHER = -1
 CLASS_INDEX = {name: i for i, name in enumerate(BEHAVIOR_CLASSES)}
 
-REVERSE_X_M = -0.5
+REVERSE_M = -0.5
 START_MAX_SPEED = 0.5
 START_MAX_HISTORY_M = 1.0
 MOVE_MIN_M = 2.0
@@ -65,9 +66,14 @@ def label_behavior(
     length = seg.sum(axis=1)
     hist_length = np.linalg.norm(np.diff(history[:, :, :2], axis=1), axis=-1).sum(axis=1)
     speed = np.linalg.norm(np.asarray(ego_status, dtype=np.float64)[:, 0:2], axis=1)
-    x, y, theta = traj[:, -1, 0], traj[:, -1, 1], traj[:, -1, 2]
+    headings = np.concatenate([np.zeros((n, 1)), traj[:, :, 2]], axis=1)
+    theta = np.unwrap(headings, axis=1)[:, -1]  # heading change over 4 s, beyond +-pi for U-turns
+    y = traj[:, -1, 1]
+    step = np.diff(path, axis=1)  # (N, 8, 2)
+    along = step[..., 0] * np.cos(headings[:, :-1]) + step[..., 1] * np.sin(headings[:, :-1])
+    progress = along.sum(axis=1)  # metres driven along the vehicle's own heading (negative: reversing)
 
-    reach = length * np.sin(np.clip(theta, -np.pi / 2, np.pi / 2))
+    reach = length * np.sin(np.clip(theta, -np.pi / 2, np.pi / 2))  # the envelope is only used below 0.5 rad
     excess = y - np.clip(y, np.minimum(0.0, reach), np.maximum(0.0, reach))
 
     behavior = np.full(n, CLASS_INDEX["straight"], dtype=np.int8)
@@ -80,10 +86,10 @@ def label_behavior(
     behavior[length < MOVE_MIN_M] = OTHER
     start = (speed < START_MAX_SPEED) & (hist_length < START_MAX_HISTORY_M) & (length >= MOVE_MIN_M)
     behavior[start] = CLASS_INDEX["start"]
-    behavior[x < REVERSE_X_M] = OTHER
+    behavior[progress < REVERSE_M] = OTHER
 
     braking = (speed >= BRAKE_MIN_SPEED) & (speed - seg.min(axis=1) / POSE_INTERVAL_S >= BRAKE_DROP)
-    curve = ~turn & (np.abs(theta) >= CURVE_HEADING_RAD) & (behavior != OTHER)
+    curve = (np.abs(theta) >= CURVE_HEADING_RAD) & ~turn & (behavior != OTHER)
     return behavior, braking, curve
 
 

@@ -12,9 +12,10 @@ from __future__ import annotations
 import json
 import logging
 import os
+import zipfile
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,7 @@ from walt.utils.io import atomic_open, file_fingerprint
 
 logger = logging.getLogger(__name__)
 
-INDEX_VERSION = 1  # bump when what is stored per scene changes
+INDEX_VERSION = 2  # bump when what is stored per scene changes
 
 # per-scene arrays, in the order they are stored
 FIELDS = (
@@ -61,8 +62,7 @@ class SceneFilter:
 class LogEntry:
     name: str
     path: str
-    size: int
-    mtime_ns: int
+    fingerprint: list[int]  # walt.utils.io.file_fingerprint of the log when it was indexed
     offset: int  # first row of this log's scenes
     count: int
     report: dict
@@ -93,8 +93,10 @@ class SceneIndex:
         return [LogReport(**e.report) for e in self.logs]
 
     def select(self, rows: np.ndarray) -> SceneIndex:
-        """The scenes at ``rows`` (in that order); logs without a selected scene are dropped."""
+        """The scenes at increasing ``rows``; logs without a selected scene are dropped."""
         rows = np.asarray(rows, dtype=np.int64)
+        if np.any(np.diff(rows) <= 0):
+            raise ValueError("SceneIndex.select needs increasing rows (each log's scenes stay contiguous)")
         used = np.unique(self.arrays["log"][rows])
         remap = np.full(len(self.logs), -1, dtype=np.int32)
         remap[used] = np.arange(len(used), dtype=np.int32)
@@ -104,7 +106,7 @@ class SceneIndex:
         for new, old in enumerate(used):
             e = self.logs[old]
             members = np.flatnonzero(arrays["log"] == new)
-            logs.append(LogEntry(e.name, e.path, e.size, e.mtime_ns, int(members[0]), len(members), e.report))
+            logs.append(replace(e, offset=int(members[0]), count=len(members)))
         return SceneIndex(arrays, logs, self.scene_filter)
 
     # ------------------------------------------------------------------ building
@@ -147,9 +149,8 @@ class SceneIndex:
         fresh: dict[str, tuple[LogEntry, dict[str, np.ndarray]]] = {}
         todo = []
         for p in paths:
-            size, mtime = file_fingerprint(p)
             hit = cached.get(p.stem)
-            if hit is not None and (hit[0].size, hit[0].mtime_ns) == (size, mtime):
+            if hit is not None and tuple(hit[0].fingerprint) == file_fingerprint(p):
                 fresh[p.stem] = hit
             else:
                 todo.append(p)
@@ -173,7 +174,7 @@ class SceneIndex:
 
 def _index_log(job: tuple[str, SceneFilter, ReadPolicy]) -> tuple[LogEntry, dict[str, np.ndarray]]:
     path, sf, policy = job
-    size, mtime = file_fingerprint(path)
+    fingerprint = list(file_fingerprint(path))
     arrays = parse_frames(read_log(path), path)
     cut = cut_log(arrays, sf.num_history_frames, sf.num_future_frames, sf.frame_interval, sf.has_route, None, policy)
     behavior, braking, curve = label_behavior(cut.history, cut.trajectory, cut.ego_status)
@@ -193,14 +194,19 @@ def _index_log(job: tuple[str, SceneFilter, ReadPolicy]) -> tuple[LogEntry, dict
         "curve": curve,
         "irregular": cut.irregular.astype(bool),
     }
-    entry = LogEntry(Path(path).stem, str(path), size, mtime, 0, n, asdict(cut.report))
+    for key in ("trajectory", "future", "history", "ego_status") if n else ():
+        bad = ~np.isfinite(data[key].reshape(n, -1)).all(axis=1)
+        if bad.any():
+            token = data["token"][np.flatnonzero(bad)[0]]
+            raise LogFormatError(path, str(token), f"{key} does not fit in float32 (poses or dynamics too large)")
+    entry = LogEntry(Path(path).stem, str(path), fingerprint, 0, n, asdict(cut.report))
     return entry, data
 
 
 def _assemble(parts: list[tuple[LogEntry, dict[str, np.ndarray]]], sf: SceneFilter) -> SceneIndex:
     logs, offset = [], 0
     for e, _ in parts:
-        logs.append(LogEntry(e.name, e.path, e.size, e.mtime_ns, offset, e.count, e.report))
+        logs.append(replace(e, offset=offset))
         offset += e.count
     if parts:
         arrays = {k: np.concatenate([d[k] for _, d in parts]) for k in FIELDS if k != "log"}
@@ -251,14 +257,12 @@ def _load_cache(path: Path) -> dict[str, tuple[LogEntry, dict[str, np.ndarray]]]
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(bytes(z["meta_json"]).decode("utf-8"))
             arrays = {k: z[k] for k in FIELDS}
-    except (OSError, ValueError, KeyError) as e:  # a damaged cache is rebuilt, never trusted
+        entries = [LogEntry(**e) for e in meta["logs"]] if meta.get("version") == INDEX_VERSION else []
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as e:  # damaged: rebuilt, never trusted
         logger.warning("scene index cache %s is unreadable (%s); rebuilding it", path, e)
         return {}
-    if meta.get("version") != INDEX_VERSION:
-        return {}
     out = {}
-    for e in meta["logs"]:
-        entry = LogEntry(**e)
+    for entry in entries:
         rows = slice(entry.offset, entry.offset + entry.count)
         out[entry.name] = (entry, {k: v[rows] for k, v in arrays.items()})
     return out

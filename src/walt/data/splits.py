@@ -9,6 +9,7 @@ the splits of one run must not share a log.
 from __future__ import annotations
 
 import json
+import logging
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -18,6 +19,8 @@ import numpy as np
 
 from walt.data.index import SceneFilter, SceneIndex
 from walt.data.navsim import ReadPolicy
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,23 @@ def build_split(
                 f"(with frame_interval={spec.frame_interval}, has_route={sf.has_route}), e.g. {', '.join(miss[:5])}"
             )
         index = index.select(np.flatnonzero(np.isin(index.tokens, wanted)))
+    _warn_problems(name, index)
     return Split(name, spec, index)
+
+
+def _warn_problems(name: str, index: SceneIndex) -> None:
+    reports = index.reports()
+    counts = {
+        "short log(s) without scenes": sum(r.short for r in reports),
+        "log(s) with frame gaps not 0.5 s apart": sum(r.irregular_gaps > 0 for r in reports),
+        "scene(s) kept across such gaps": sum(r.irregular_scenes for r in reports),
+        "irregular scene(s) skipped": sum(r.skipped_irregular for r in reports),
+        "malformed scene(s) skipped": sum(len(r.skipped_bad) for r in reports),
+        "malformed frame(s) outside scenes": sum(r.bad_frames_outside for r in reports),
+    }
+    found = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
+    if found:
+        logger.warning("split '%s': %s (walt-train stage=data lists them)", name, found)
 
 
 def check_disjoint(splits: Mapping[str, Split]) -> None:

@@ -37,7 +37,7 @@ def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     datamodule = instantiate(cfg.data)
     splits = datamodule.build_splits()
     data_cfg = OmegaConf.to_container(cfg.data, resolve=True)
-    logs = {name: [(e.name, e.size, e.mtime_ns) for e in s.index.logs] for name, s in splits.items()}
+    logs = {name: [(e.name, *e.fingerprint) for e in s.index.logs] for name, s in splits.items()}
     key = {k: data_cfg[k] for k in SCENE_KEYS} | {"index_version": INDEX_VERSION, "behavior_rule": RULE_VERSION}
     entry = ctx.store.entry("data", key, {"logs": config_hash(logs)})
     if not entry.is_complete():
@@ -69,16 +69,4 @@ def _print(summary: dict[str, Any]) -> None:
         table.add_row(key, *(str(summary[n][key]) for n in names))
     for cls in (*BEHAVIOR_CLASSES, "other"):
         table.add_row(cls, *(str(summary[n]["behavior"][cls]) for n in names))
-    for n in names:
-        p = summary[n]["problems"]
-        if p["short_logs"] or p["irregular_gaps"] or p["bad_scenes_skipped"] or p["irregular_scenes_skipped"]:
-            log.warning(
-                "split %s: %d short log(s), %d log(s) with irregular spacing, %d bad and %d irregular scene(s) "
-                "skipped (see summary.md)",
-                n,
-                len(p["short_logs"]),
-                len(p["irregular_gaps"]),
-                len(p["bad_scenes_skipped"]),
-                p["irregular_scenes_skipped"],
-            )
     Console().print(table)

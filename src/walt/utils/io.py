@@ -59,7 +59,11 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-def file_fingerprint(path: str | os.PathLike) -> tuple[int, int]:
-    """(size, mtime_ns): changes whenever a file is rewritten, at the cost of one ``stat``."""
+def file_fingerprint(path: str | os.PathLike) -> tuple[int, int, int, int]:
+    """(size, mtime_ns, ctime_ns, inode), from one ``stat``.
+
+    Rewriting a file changes its ctime even when size and mtime are restored (``cp -p``,
+    ``rsync -a``, ``tar``), and replacing it changes the inode.
+    """
     st = os.stat(path)
-    return st.st_size, st.st_mtime_ns
+    return st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino

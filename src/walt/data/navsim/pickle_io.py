@@ -9,52 +9,131 @@ logs were written with numpy 1.
 
 from __future__ import annotations
 
+import builtins
+import codecs
 import importlib
+import io
 import os
 import pickle
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from walt.data.navsim.errors import LogFormatError
 from walt.utils.io import atomic_open
 
 _SAFE_BUILTINS = frozenset({"set", "frozenset", "bytes", "bytearray", "complex", "slice", "range"})
-_SAFE_GLOBALS = frozenset(
-    {
-        ("_codecs", "encode"),  # protocol-2 pickles encode bytes as codecs.encode(str, "latin1")
-        ("codecs", "encode"),
-        ("numpy", "ndarray"),
-        ("numpy", "dtype"),
-        ("numpy._core.multiarray", "_reconstruct"),
-        ("numpy._core.multiarray", "scalar"),
-        ("numpy._core.numeric", "_frombuffer"),  # protocol 5
-    }
-)
+_CODECS = frozenset({("_codecs", "encode"), ("codecs", "encode")})  # protocol 2 writes bytes as encode(str)
 
 
 class UnsafePickleError(pickle.UnpicklingError):
-    """The pickle references a global outside the allow-list."""
+    """The pickle references a global outside the allow-list, or a forged numpy dtype."""
+
+
+def _numpy_module(canonical: str):
+    try:
+        return importlib.import_module(canonical)
+    except ImportError:  # numpy < 2 has numpy.core only
+        return importlib.import_module("numpy.core" + canonical[len("numpy._core") :])
+
+
+_multiarray = _numpy_module("numpy._core.multiarray")
+_numeric = _numpy_module("numpy._core.numeric")
+
+
+def _check_dtype(dtype: Any) -> None:
+    """Refuse dtypes a pickle could use to make numpy read raw bytes as object pointers.
+
+    A dtype's pickled state sets its flags; an object dtype stripped of its reference-counting
+    flags would turn attacker bytes into pointers. Only plain (unstructured) dtypes whose flags
+    equal those numpy gives the same type are accepted.
+    """
+    if not isinstance(dtype, np.dtype):
+        raise UnsafePickleError(f"expected a numpy dtype, got {type(dtype).__name__}")
+    if dtype.fields is not None or dtype.subdtype is not None:
+        raise UnsafePickleError(f"structured dtype {dtype} is not allowed in logs")
+    if dtype.flags != np.dtype(dtype.str).flags:
+        raise UnsafePickleError(f"dtype {dtype} carries forged flags {dtype.flags}")
+
+
+class _CheckedArray(np.ndarray):
+    """Arrays are rebuilt as this subclass so their dtype is checked before numpy reads the data."""
+
+    def __setstate__(self, state):
+        if not isinstance(state, tuple) or len(state) not in (4, 5):
+            raise UnsafePickleError("malformed ndarray state")
+        _check_dtype(state[-3])  # (version,) shape, dtype, is_fortran, data
+        super().__setstate__(state)
+
+
+def _reconstruct(subtype, shape, dtype):
+    if subtype is not np.ndarray:
+        raise UnsafePickleError(f"refusing ndarray subclass {subtype!r}")
+    return _multiarray._reconstruct(_CheckedArray, shape, dtype)
+
+
+def _scalar(dtype, *args):
+    _check_dtype(dtype)
+    return _multiarray.scalar(dtype, *args)
+
+
+def _frombuffer(buffer, dtype, shape, order):
+    _check_dtype(dtype)
+    return _numeric._frombuffer(buffer, dtype, shape, order)
+
+
+_NUMPY_GLOBALS = {
+    ("numpy", "ndarray"): np.ndarray,
+    ("numpy", "dtype"): np.dtype,
+    ("numpy._core.multiarray", "_reconstruct"): _reconstruct,
+    ("numpy._core.multiarray", "scalar"): _scalar,
+    ("numpy._core.numeric", "_frombuffer"): _frombuffer,  # protocol 5
+}
 
 
 class RestrictedUnpickler(pickle.Unpickler):
-    """An unpickler that refuses every global outside builtins' data types and numpy arrays."""
+    """An unpickler that refuses every global outside builtins' data types and numpy arrays.
+
+    Use :func:`read_log` (or :func:`loads`), which also turns the checked arrays back into plain
+    ``numpy.ndarray``.
+    """
 
     def find_class(self, module: str, name: str) -> Any:
         if module == "__builtin__":  # protocol-2 pickles written by Python 2 or with fix_imports
             module = "builtins"
         if module == "builtins" and name in _SAFE_BUILTINS:
-            return getattr(importlib.import_module("builtins"), name)
+            return getattr(builtins, name)
+        if (module, name) in _CODECS:
+            return codecs.encode
         canonical = "numpy._core" + module[len("numpy.core") :] if module.startswith("numpy.core") else module
-        if (canonical, name) in _SAFE_GLOBALS:
-            return getattr(_import_numpy_module(canonical), name)
+        if (canonical, name) in _NUMPY_GLOBALS:
+            return _NUMPY_GLOBALS[canonical, name]
         raise UnsafePickleError(f"refusing to load global {module}.{name}: logs may contain only builtins and numpy")
 
 
-def _import_numpy_module(canonical: str):
-    try:
-        return importlib.import_module(canonical)
-    except ImportError:  # numpy < 2 has numpy.core only
-        return importlib.import_module("numpy.core" + canonical[len("numpy._core") :])
+def _plain(obj: Any) -> Any:
+    """Replace the checked arrays inside containers by plain ndarray views."""
+    if isinstance(obj, _CheckedArray):
+        arr = obj.view(np.ndarray)
+        if arr.dtype == object:  # elements were unpickled by the same restricted unpickler
+            out = np.empty(arr.shape, dtype=object)
+            for i, x in enumerate(arr.flat):
+                out.flat[i] = _plain(x)
+            return out
+        return arr
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_plain(v) for v in obj)
+    return obj
+
+
+def loads(data: bytes) -> Any:
+    """Unpickle ``data`` with the restricted unpickler."""
+    return _plain(RestrictedUnpickler(io.BytesIO(data)).load())
 
 
 def read_log(path: str | os.PathLike) -> list[dict]:
@@ -66,18 +145,20 @@ def read_log(path: str | os.PathLike) -> list[dict]:
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            frames = RestrictedUnpickler(f).load()
+            frames = _plain(RestrictedUnpickler(f).load())
     except UnsafePickleError as e:
         raise LogFormatError(path, None, f"unsafe pickle: {e}") from None
+    except MemoryError:
+        raise LogFormatError(path, None, "corrupt pickle: it asks for more memory than there is") from None
     except (
         pickle.UnpicklingError,
         EOFError,
         ValueError,
         TypeError,
         AttributeError,
-        ImportError,
         IndexError,
         KeyError,
+        OverflowError,
     ) as e:
         raise LogFormatError(path, None, f"corrupt pickle ({type(e).__name__}: {e})") from None
     if not isinstance(frames, list):

@@ -145,10 +145,14 @@ def _frame_problem(frame: dict) -> str | None:
     missing = [k for k in REQUIRED_KEYS if k not in frame]
     if missing:
         return f"missing key(s) {', '.join(missing)}"
-    if not isinstance(frame["token"], str):
-        return f"token is a {type(frame['token']).__name__}, expected str"
-    if not isinstance(frame["timestamp"], int | np.integer):
-        return f"timestamp is a {type(frame['timestamp']).__name__}, expected an integer (microseconds)"
+    for key in ("token", "log_name"):
+        if not isinstance(frame[key], str):
+            return f"{key} is a {type(frame[key]).__name__}, expected str"
+    stamp = frame["timestamp"]
+    if not isinstance(stamp, int | np.integer) or isinstance(stamp, bool | np.bool_):
+        return f"timestamp is a {type(stamp).__name__}, expected an integer (microseconds)"
+    if not 0 <= int(stamp) < 2**63:
+        return f"timestamp {stamp} is outside 0 ... 2^63 microseconds"
     if not isinstance(frame["roadblock_ids"], list | tuple | np.ndarray):
         return f"roadblock_ids is a {type(frame['roadblock_ids']).__name__}, expected a list"
     for key, shape in _SHAPES.items():
@@ -162,6 +166,9 @@ def _frame_problem(frame: dict) -> str | None:
             return f"{key} contains NaN or inf: {value.tolist()}"
     if np.linalg.norm(np.asarray(frame["ego2global_rotation"], dtype=np.float64)) < 1e-9:
         return "ego2global_rotation is a zero quaternion"
+    command = np.asarray(frame["driving_command"], dtype=np.float64)
+    if not (np.isin(command, (0.0, 1.0)).all() and command.sum() == 1.0):
+        return f"driving_command {command.tolist()} is not one-hot"
     return None
 
 
@@ -190,6 +197,11 @@ def parse_frames(frames: list[dict], path: str | os.PathLike | None = None) -> L
         dynamics[i] = np.asarray(frame["ego_dynamic_state"], dtype=np.float64)
         commands[i] = np.asarray(frame["driving_command"], dtype=np.float64)
         has_route[i] = len(frame["roadblock_ids"]) > 0
+    first_frame: dict[str, int] = {}
+    for i, token in enumerate(tokens):  # a token names one frame; repeated frames are malformed
+        if token in first_frame and i not in problems:
+            problems[i] = f"token {token} is also frame {first_frame[token]}'s"
+        first_frame.setdefault(token, i)
     poses[:, 2] = np.where(np.isnan(poses[:, 0]), np.nan, quaternion_yaw(rotations))
     if len(log_names) > 1:
         raise LogFormatError(path, None, f"frames name several logs: {sorted(log_names)}")
@@ -257,7 +269,7 @@ def cut_log(
     if n < num_frames:
         if policy.strict:
             raise LogFormatError(path, None, f"has {n} frames, fewer than the {num_frames} a scene needs")
-        log.warning("%s", report.messages()[0])
+        report.bad_frames_outside = len(arrays.problems)
         return _empty_cut(report, nh, nf)
 
     starts = np.arange(0, n - num_frames + 1, interval)
