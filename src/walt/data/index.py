@@ -179,21 +179,22 @@ def _index_log(job: tuple[str, SceneFilter, ReadPolicy]) -> tuple[LogEntry, dict
     cut = cut_log(arrays, sf.num_history_frames, sf.num_future_frames, sf.frame_interval, sf.has_route, None, policy)
     behavior, braking, curve = label_behavior(cut.history, cut.trajectory, cut.ego_status)
     n = len(cut.tokens)
-    data = {
-        "token": np.array(cut.tokens, dtype=str) if n else np.zeros(0, dtype="<U16"),
-        "log": np.zeros(n, dtype=np.int32),
-        "current": cut.current.astype(np.int32),
-        "timestamp": cut.timestamp.astype(np.int64),
-        "global_pose": cut.global_pose.astype(np.float64),
-        "trajectory": cut.trajectory.astype(np.float32),
-        "future": cut.future.astype(np.float32),
-        "history": cut.history.astype(np.float32),
-        "ego_status": cut.ego_status.astype(np.float32),
-        "behavior": behavior.astype(np.int8),
-        "braking": braking,
-        "curve": curve,
-        "irregular": cut.irregular.astype(bool),
-    }
+    with np.errstate(over="ignore"):  # overflow to inf is checked below, per scene
+        data = {
+            "token": np.array(cut.tokens, dtype=str) if n else np.zeros(0, dtype="<U16"),
+            "log": np.zeros(n, dtype=np.int32),
+            "current": cut.current.astype(np.int32),
+            "timestamp": cut.timestamp.astype(np.int64),
+            "global_pose": cut.global_pose.astype(np.float64),
+            "trajectory": cut.trajectory.astype(np.float32),
+            "future": cut.future.astype(np.float32),
+            "history": cut.history.astype(np.float32),
+            "ego_status": cut.ego_status.astype(np.float32),
+            "behavior": behavior.astype(np.int8),
+            "braking": braking,
+            "curve": curve,
+            "irregular": cut.irregular.astype(bool),
+        }
     for key in ("trajectory", "future", "history", "ego_status") if n else ():
         bad = ~np.isfinite(data[key].reshape(n, -1)).all(axis=1)
         if bad.any():
