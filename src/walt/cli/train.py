@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ from omegaconf import DictConfig
 from walt import __version__
 from walt._conf import config_dir
 from walt.stages import StageContext, StageStore, stage_plan
+from walt.utils.io import atomic_write_json
 
 log = logging.getLogger("walt")
 
@@ -31,7 +31,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         ctx.results[stage.name] = stage.run(cfg, ctx)
         timings[stage.name] = round(time.perf_counter() - started, 3)
     record = {"walt_version": __version__, "stages": ctx.results, "seconds": timings}
-    (output_dir / "stages.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
+    atomic_write_json(output_dir / "stages.json", record)
     return ctx.results
 
 

@@ -12,6 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from walt.stages.registry import StageContext, register_stage
 from walt.utils.hashing import config_hash
+from walt.utils.io import atomic_write_json
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     if not entry.is_complete():
         with entry.build() as work:
             summary = summarize(splits)
-            (work / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            atomic_write_json(work / "summary.json", summary)
             (work / "summary.md").write_text(summary_markdown(summary))
             plot_summary(splits, work / "summary.png")
     summary = json.loads((entry.path / "summary.json").read_text())
