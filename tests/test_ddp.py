@@ -42,7 +42,11 @@ class Recorder(L.LightningModule):
 
 
 @pytest.mark.slow
-def test_ddp_global_batches_equal_single_process(split_specs, tmp_path):
+def test_ddp_global_batches_equal_single_process(split_specs, tmp_path, monkeypatch):
+    from lightning.fabric.plugins.environments.lightning import find_free_network_port
+
+    monkeypatch.setenv("MASTER_ADDR", "127.0.0.1")
+    monkeypatch.setenv("MASTER_PORT", str(find_free_network_port()))  # a fresh port per run
     specs = {"train": split_specs["train"]}
     dm = WaltDataModule(specs, index_dir=str(tmp_path / "idx"), batch_size=8, seed=SEED, progress=False)
     out = tmp_path / "seen.json"

@@ -28,7 +28,7 @@ from walt.utils.io import atomic_open, file_fingerprint
 
 logger = logging.getLogger(__name__)
 
-INDEX_VERSION = 2  # bump when what is stored per scene changes
+INDEX_VERSION = 3  # bump when what is stored per scene changes
 
 # per-scene arrays, in the order they are stored
 FIELDS = (
@@ -41,9 +41,12 @@ FIELDS = (
     "future",  # (N, F, 3) float32
     "history",  # (N, H, 3) float32
     "ego_status",  # (N, 8) float32
-    "behavior",  # (N,) int8, see walt.data.behavior
+    "behavior",  # (N,) int8, see walt.data.behavior: the recorded label where the log has one, else the rule's
     "braking",  # (N,) bool
     "curve",  # (N,) bool
+    "behavior_rule",  # (N,) int8, the label rule's class (for comparison with recorded labels)
+    "recorded",  # (N,) bool, whether behavior/braking/curve were recorded by the embedded world
+    "template",  # (N,) str, the embedded world's scenario template ("" for real logs)
     "irregular",  # (N,) bool
 )
 
@@ -177,8 +180,15 @@ def _index_log(job: tuple[str, SceneFilter, ReadPolicy]) -> tuple[LogEntry, dict
     fingerprint = list(file_fingerprint(path))
     arrays = parse_frames(read_log(path), path)
     cut = cut_log(arrays, sf.num_history_frames, sf.num_future_frames, sf.frame_interval, sf.has_route, None, policy)
-    behavior, braking, curve = label_behavior(cut.history, cut.trajectory, cut.ego_status)
+    rule, braking, curve = label_behavior(cut.history, cut.trajectory, cut.ego_status)
     n = len(cut.tokens)
+    recorded = np.array([r is not None for r in cut.recorded], dtype=bool)
+    behavior = rule.copy()
+    for k in np.flatnonzero(recorded):
+        behavior[k] = cut.recorded[k]["behavior"]
+        braking[k] = bool(cut.recorded[k].get("braking", braking[k]))
+        curve[k] = bool(cut.recorded[k].get("curve", curve[k]))
+    templates = [str(r.get("template", "")) if r is not None else "" for r in cut.recorded]
     with np.errstate(over="ignore"):  # overflow to inf is checked below, per scene
         data = {
             "token": np.array(cut.tokens, dtype=str) if n else np.zeros(0, dtype="<U16"),
@@ -193,6 +203,9 @@ def _index_log(job: tuple[str, SceneFilter, ReadPolicy]) -> tuple[LogEntry, dict
             "behavior": behavior.astype(np.int8),
             "braking": braking,
             "curve": curve,
+            "behavior_rule": rule.astype(np.int8),
+            "recorded": recorded,
+            "template": np.array(templates, dtype=str) if n else np.zeros(0, dtype="<U16"),
             "irregular": cut.irregular.astype(bool),
         }
     for key in ("trajectory", "future", "history", "ego_status") if n else ():
@@ -235,6 +248,9 @@ def _assemble_empty(sf: SceneFilter) -> dict[str, np.ndarray]:
         "behavior": np.int8,
         "braking": bool,
         "curve": bool,
+        "behavior_rule": np.int8,
+        "recorded": bool,
+        "template": "<U16",
         "irregular": bool,
     }
     return {k: np.zeros(shapes.get(k, (0,)), dtype=dtypes.get(k, np.float32)) for k in FIELDS}
@@ -246,6 +262,7 @@ def _save_cache(path: Path, entries: dict[str, tuple[LogEntry, dict[str, np.ndar
     meta = {"version": INDEX_VERSION, "logs": [asdict(e) for e in index.logs]}
     payload = {k: v for k, v in index.arrays.items()}
     payload["token"] = payload["token"].astype(str)
+    payload["template"] = payload["template"].astype(str)
     payload["meta_json"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
     with atomic_open(path, "wb") as f:
         np.savez(f, **payload)

@@ -62,6 +62,7 @@ class Scene:
     map_location: str = ""
     frame_tokens: tuple[str, ...] = ()
     irregular: bool = False  # the window spans an irregular frame gap
+    recorded: dict | None = None  # the embedded world's record of what the expert did (``frame["walt"]``)
 
     @property
     def velocity(self) -> np.ndarray:
@@ -130,6 +131,7 @@ class LogArrays:
     commands: np.ndarray  # (n, 4) one-hot
     has_route: np.ndarray  # (n,) bool
     problems: dict[int, str]  # frame index -> what is wrong with it
+    recorded: list[dict | None]  # per frame: the embedded world's label of the scene it is current in
 
 
 _SHAPES = {
@@ -166,6 +168,11 @@ def _frame_problem(frame: dict) -> str | None:
             return f"{key} contains NaN or inf: {value.tolist()}"
     if np.linalg.norm(np.asarray(frame["ego2global_rotation"], dtype=np.float64)) < 1e-9:
         return "ego2global_rotation is a zero quaternion"
+    label = frame.get("walt")
+    if label is not None and not (
+        isinstance(label, dict) and isinstance(label.get("behavior"), int) and -1 <= label["behavior"] <= 5
+    ):
+        return f"walt label {label!r} is not a dict with an integer behavior in -1 ... 5"
     command = np.asarray(frame["driving_command"], dtype=np.float64)
     if not (np.isin(command, (0.0, 1.0)).all() and command.sum() == 1.0):
         return f"driving_command {command.tolist()} is not one-hot"
@@ -219,6 +226,7 @@ def parse_frames(frames: list[dict], path: str | os.PathLike | None = None) -> L
         commands=commands,
         has_route=has_route,
         problems=problems,
+        recorded=[f.get("walt") if i not in problems else None for i, f in enumerate(frames)],
     )
 
 
@@ -236,6 +244,7 @@ class CutLog:
     global_pose: np.ndarray  # (N, 3)
     timestamp: np.ndarray  # (N,)
     irregular: np.ndarray  # (N,) bool
+    recorded: list[dict | None]  # (N,) recorded labels, where the log has them
 
 
 def cut_log(
@@ -329,6 +338,7 @@ def cut_log(
         global_pose=origin,
         timestamp=arrays.timestamps[cur],
         irregular=irregular[sel],
+        recorded=[arrays.recorded[c] for c in cur],
     )
 
 
@@ -344,6 +354,7 @@ def _empty_cut(report: LogReport, nh: int, nf: int) -> CutLog:
         global_pose=np.zeros((0, 3)),
         timestamp=np.zeros(0, dtype=np.int64),
         irregular=np.zeros(0, dtype=bool),
+        recorded=[],
     )
 
 
@@ -386,6 +397,7 @@ def scenes_from_log(
                 map_location=arrays.map_location,
                 frame_tokens=tuple(arrays.tokens[first : first + nh + num_future_frames]),
                 irregular=bool(cut.irregular[k]),
+                recorded=cut.recorded[k],
             )
         )
     return scenes
