@@ -3,7 +3,8 @@ defaults:
   - _self_
   - paths: default
   - hydra: default
-  - data: navsim
+  - world: embedded
+  - data: embedded
   - trainer: cpu
   - scale: default
   - experiment: null
@@ -11,7 +12,5 @@ defaults:
 
 stage: all          # a registered stage name, or `all` for the chain of the chosen experiment
 seed: 0             # drives Stage 1, Stage 2 and sampling only
-world:
-  seed: 0           # the embedded world (shared by every variant and seed of a grid)
 world_model:
   seed: 0           # the frozen world model's pretraining (shared likewise)

@@ -27,7 +27,10 @@ def test_help_from_another_folder(tmp_path):
 
 
 def test_stage_data_from_another_folder(tmp_path, openscene_root):
-    out = _run(["stage=data", "scale=tiny", f"paths.openscene={openscene_root}", "data.progress=false"], tmp_path)
+    out = _run(
+        ["stage=data", "data=navsim", "scale=tiny", f"paths.openscene={openscene_root}", "data.progress=false"],
+        tmp_path,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     (entry,) = [p for p in (tmp_path / "walt-outputs" / "store" / "data").iterdir() if p.is_dir()]
     summary = json.loads((entry / "summary.json").read_text())
@@ -40,15 +43,15 @@ def test_stage_data_from_another_folder(tmp_path, openscene_root):
     record = json.loads((run / "stages.json").read_text())
     assert record["stages"]["data"]["hash"] == entry.name and (run / "data_summary.md").is_file()
     # a second run reuses the stored summary (same hash, no second entry)
-    again = _run(["stage=data", f"paths.openscene={openscene_root}", "data.progress=false"], tmp_path)
+    again = _run(["stage=data", "data=navsim", f"paths.openscene={openscene_root}", "data.progress=false"], tmp_path)
     assert again.returncode == 0
     assert [p.name for p in (tmp_path / "walt-outputs" / "store" / "data").iterdir() if p.is_dir()] == [entry.name]
 
 
 def test_bad_input_fails_with_a_clear_message(tmp_path, openscene_root):
     out = _run(["stage=nope"], tmp_path)
-    assert out.returncode != 0 and "unknown stage 'nope'; known stages: all, data" in out.stderr
-    out = _run(["stage=data", f"paths.openscene={tmp_path}/missing"], tmp_path)
+    assert out.returncode != 0 and "unknown stage 'nope'; known stages: all, data, world" in out.stderr
+    out = _run(["stage=data", "data=navsim", f"paths.openscene={tmp_path}/missing"], tmp_path)
     assert out.returncode != 0 and "log directory" in out.stderr and "does not exist" in out.stderr
 
 
@@ -97,8 +100,11 @@ def test_wheel_ships_its_configs(tmp_path):
 
 @pytest.mark.slow
 def test_multirun_sweeps_seeds(tmp_path, openscene_root):
-    out = _run(["-m", "stage=data", "seed=0,1", f"paths.openscene={openscene_root}", "data.progress=false"], tmp_path)
+    out = _run(
+        ["-m", "stage=data", "data=navsim", "seed=0,1", f"paths.openscene={openscene_root}", "data.progress=false"],
+        tmp_path,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     (sweep,) = (tmp_path / "walt-outputs" / "logs" / "data" / "multiruns").iterdir()
-    assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == ["seed=0", "seed=1"]
-    assert all((sweep / f"seed={s}" / "stages.json").is_file() for s in (0, 1))
+    assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == ["data=navsim,seed=0", "data=navsim,seed=1"]
+    assert all((sweep / f"data=navsim,seed={s}" / "stages.json").is_file() for s in (0, 1))

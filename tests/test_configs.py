@@ -29,13 +29,15 @@ def _compose(tmp_path, overrides=()):
 def test_primary_config_defaults(tmp_path):
     cfg = _compose(tmp_path)
     assert cfg.stage == "all" and cfg.seed == 0 and cfg.world.seed == 0 and cfg.world_model.seed == 0
+    assert cfg.world.kind == "embedded" and cfg.data.splits.train.logs_dir.endswith("navsim_logs/train")
     assert cfg.paths.store == f"{tmp_path}/store"
     assert OmegaConf.select(cfg, "experiment") is None
 
 
 @pytest.mark.parametrize(("group", "option"), OPTIONS, ids=[f"{g}={o}" for g, o in OPTIONS])
 def test_every_option_composes(tmp_path, group, option):
-    cfg = _compose(tmp_path, [f"{group}={option}"])
+    pair = {("world", "navsim"): ["data=navsim"]}.get((group, option), [])  # real logs need both
+    cfg = _compose(tmp_path, [f"{group}={option}", *pair])
     OmegaConf.to_container(cfg, resolve=True)  # every interpolation resolves
 
 
@@ -53,7 +55,8 @@ def test_trainers_instantiate(tmp_path, trainer):
 
 @pytest.mark.parametrize("scale", sorted(GROUPS["scale"]))
 def test_data_config_instantiates_on_real_layout(tmp_path, openscene_root, scale):
-    cfg = _compose(tmp_path, [f"scale={scale}", f"paths.openscene={openscene_root}", "data.progress=false"])
+    overrides = [f"scale={scale}", "data=navsim", f"paths.openscene={openscene_root}", "data.progress=false"]
+    cfg = _compose(tmp_path, overrides)
     dm = instantiate(cfg.data)
     dm.setup()
     assert set(dm.datasets) == {"train", "test"} and len(dm.datasets["train"]) > 0

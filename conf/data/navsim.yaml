@@ -2,6 +2,8 @@
 # Each split takes every log of `logs_dir`, or the `logs` listed (a list or a file), optionally
 # narrowed to `tokens` (a list, or a navsim scene-filter YAML such as navtrain.yaml). Splits must
 # not share a log. Set `val` to a list of held-out trainval logs to validate on real data.
+defaults:
+  - override /world@_global_.world: navsim
 _target_: walt.data.WaltDataModule
 splits:
   train:

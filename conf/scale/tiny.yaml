@@ -6,3 +6,5 @@ data:
 trainer:
   max_epochs: 1
   log_every_n_steps: 1
+world:
+  logs: {train: 12, val: 6, test: 6}

@@ -19,16 +19,28 @@ def _stage_help() -> str:
     return stage_help()
 
 
+def _world_dir(*, _root_) -> str:
+    from walt.stages.world import world_entry
+
+    if _root_.world.kind != "embedded":
+        raise ValueError(
+            f"data=embedded reads the embedded world, but world.kind={_root_.world.kind}; use world=embedded"
+        )
+    return str(world_entry(_root_.paths.store, _root_.world).path)
+
+
 def register_resolvers() -> None:
     """OmegaConf resolvers walt's configs use.
 
     ``${walt_stages:}`` lists the registered stages; ``${walt_cwd:}`` is the folder walt-train
-    was started in (unlike ``${hydra:runtime.cwd}`` it also resolves while Hydra sets up a sweep).
+    was started in (unlike ``${hydra:runtime.cwd}`` it also resolves while Hydra sets up a sweep);
+    ``${walt_world:}`` is the stage-store folder of the embedded world the config describes.
     """
     from omegaconf import OmegaConf
 
     OmegaConf.register_new_resolver("walt_stages", _stage_help, replace=True)
     OmegaConf.register_new_resolver("walt_cwd", os.getcwd, replace=True)
+    OmegaConf.register_new_resolver("walt_world", _world_dir, replace=True)
 
 
 def config_dir() -> str:

@@ -29,12 +29,21 @@ SCENE_KEYS = (
 )
 
 
-@register_stage("data", help="index the logs of every split and summarise them", order=0)
+@register_stage("data", help="index the logs of every split and summarise them", order=20)
 def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     from walt.data.behavior import RULE_VERSION
     from walt.data.index import INDEX_VERSION
     from walt.data.summary import plot_summary, summarize, summary_markdown
 
+    if cfg.world.kind == "embedded":
+        from walt.stages.world import world_entry
+
+        entry = world_entry(cfg.paths.store, cfg.world)
+        if not entry.is_complete():
+            raise FileNotFoundError(
+                f"the embedded world {entry.hash} has not been generated yet: run `walt-synth` "
+                "(or `walt-train stage=world`) with the same world/scale options first"
+            )
     datamodule = instantiate(cfg.data)
     splits = datamodule.build_splits()
     data_cfg = OmegaConf.to_container(cfg.data, resolve=True)

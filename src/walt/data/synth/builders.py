@@ -73,13 +73,19 @@ class Corridor:
     backward_roadblocks: list[int]
 
 
-def _lane_piece(ids, ref: Polyline, indices: list[int], width: float, speed: float, side: int):
-    """Lanes at lateral indices of one roadblock piece; side -1: right of the ref, +1: left (reversed)."""
-    boundaries = {k: ref.offset(side * k * width).points for k in range(min(indices), max(indices) + 2)}
+def _lane_piece(ids, ref: Polyline, span: tuple[int, int], indices: list[int], width: float, speed: float, side: int):
+    """Lanes at lateral indices over ref vertices ``span`` (inclusive); side -1: right of the ref, +1: left.
+
+    Offsets are taken on the whole reference line and then cut, so consecutive pieces share their
+    boundary vertices exactly.
+    """
+    lo, hi = span
+    cut = lambda line: line.points[lo : hi + 1]  # noqa: E731
+    boundaries = {k: cut(ref.offset(side * k * width)) for k in range(min(indices), max(indices) + 2)}
     rb_id = ids()
     lanes = {}
     for i in indices:
-        center = ref.offset(side * (i + 0.5) * width).points
+        center = cut(ref.offset(side * (i + 0.5) * width))
         left, right = boundaries[i], boundaries[i + 1]
         if side > 0:  # backward lanes drive against the reference direction
             center, left, right = center[::-1], left[::-1], right[::-1]
@@ -87,9 +93,8 @@ def _lane_piece(ids, ref: Polyline, indices: list[int], width: float, speed: flo
     for i in indices:  # lateral index grows away from the median = to the right of the driving direction
         lanes[i].left = lanes[i - 1].id if i - 1 in lanes else None
         lanes[i].right = lanes[i + 1].id if i + 1 in lanes else None
-    outer, inner = boundaries[max(indices) + 1], boundaries[min(indices)]
-    polygon = np.concatenate([inner, outer[::-1]])
     ordered = [lanes[i].id for i in sorted(indices)]
+    polygon = np.concatenate([lanes[min(indices)].left_boundary, lanes[max(indices)].right_boundary[::-1]])
     return Roadblock(rb_id, ordered, polygon), lanes
 
 
@@ -103,15 +108,19 @@ def corridor(
     drop: tuple[str, float] | None = None,
 ) -> Corridor:
     """A two-way road along ``ref``; ``drop=("left"|"right", s)`` ends that forward lane at arc length s."""
-    cuts = [0.0, ref.length] if drop is None else [0.0, float(drop[1]), ref.length]
+    spans = [(0, len(ref.points) - 1)]
+    if drop is not None:
+        k = int(np.searchsorted(ref.s, drop[1]))
+        if not np.isclose(ref.s[k], drop[1]):
+            ref = Polyline(np.insert(ref.points, k, ref.xy(drop[1]), axis=0))
+        spans = [(0, k), (k, len(ref.points) - 1)]
     parts = MapParts()
     forward, fwd_rbs, fwd_lanes = [], [], []
-    for p, (s0, s1) in enumerate(itertools.pairwise(cuts)):
-        piece = ref.slice(s0, s1)
+    for p, span in enumerate(spans):
         indices = list(range(n_forward))
         if drop is not None and p == 1:
             indices.remove(0 if drop[0] == "left" else n_forward - 1)
-        rb, lanes = _lane_piece(ids, piece, indices, width, speed, side=-1)
+        rb, lanes = _lane_piece(ids, ref, span, indices, width, speed, side=-1)
         parts.roadblocks.append(rb)
         parts.lanes += lanes.values()
         forward.append([lanes[i].id if i in lanes else None for i in range(n_forward)])
@@ -124,7 +133,8 @@ def corridor(
                 b[i].predecessors.append(lane.id)
     backward, bwd_rbs = [], []
     if n_backward > 0:
-        rb, lanes = _lane_piece(ids, ref, list(range(n_backward)), width, speed, side=+1)
+        whole = (0, len(ref.points) - 1)
+        rb, lanes = _lane_piece(ids, ref, whole, list(range(n_backward)), width, speed, side=+1)
         parts.roadblocks.append(rb)
         parts.lanes += lanes.values()
         backward.append([lanes[i].id for i in range(n_backward)])
@@ -226,15 +236,20 @@ def junction(
             rb_id = ids()
             conn_ids = []
             for src, dst in pairs:
-                p0 = lanes[src].centerline.at(lanes[src].centerline.length)
-                p1 = lanes[dst].centerline.at(0.0)
-                center = bezier(p0, p1)
+                a_in, b_out = lanes[src], lanes[dst]
+                h0 = a_in.centerline.at(a_in.centerline.length)[2]
+                h1 = b_out.centerline.at(0.0)[2]
+
+                def join(p, q, h0=h0, h1=h1):  # a curve from the end of one lane edge to the start of the next
+                    return bezier(np.array([*p, h0]), np.array([*q, h1])).points
+
+                center = Polyline(join(a_in.centerline.points[-1], b_out.centerline.points[0]))
                 conn = Lane(
                     ids(),
                     rb_id,
                     center,
-                    center.offset(width / 2).points,
-                    center.offset(-width / 2).points,
+                    join(a_in.left_boundary[-1], b_out.left_boundary[0]),
+                    join(a_in.right_boundary[-1], b_out.right_boundary[0]),
                     width,
                     speed,
                     connector=True,

@@ -24,14 +24,12 @@ class WorldConfig:
     preview: int = 0
 
     def __post_init__(self) -> None:
-        for name, mapping in (("logs", self.logs), ("scenes_per_log", self.scenes_per_log)):
+        for name, mapping, least in (("logs", self.logs, 0), ("scenes_per_log", self.scenes_per_log, 1)):
             if set(mapping) != set(SPLITS):
                 raise ValueError(f"world.{name} must give {', '.join(SPLITS)} (got {sorted(mapping)})")
             for split, value in mapping.items():
-                if not isinstance(value, int) or value < (1 if name == "scenes_per_log" else 0):
-                    raise ValueError(
-                        f"world.{name}.{split} must be a {'positive' if name == 'scenes_per_log' else 'non-negative'} integer, got {value!r}"
-                    )
+                if not isinstance(value, int) or value < least:
+                    raise ValueError(f"world.{name}.{split} must be an integer >= {least}, got {value!r}")
         unknown = set(self.templates) - set(TEMPLATES)
         if unknown:
             raise ValueError(f"unknown world template(s) {sorted(unknown)}; known: {', '.join(TEMPLATES)}")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ from walt.data.synth.config import SCORED_SPLITS, SPLITS, WorldConfig
 from walt.data.synth.logwriter import episode_frames
 from walt.data.synth.metric_cache import build_metric_cache, write_metric_cache
 from walt.data.synth.scenarios import TEMPLATES
-from walt.data.synth.simulate import DT, simulate
+from walt.data.synth.simulate import DT, Episode, Trace, simulate
 from walt.utils.io import atomic_write_json, atomic_write_text
 
 MAX_ATTEMPTS = 8
@@ -44,13 +45,20 @@ def _window(t0: float | None, n_scenes: int, duration: float) -> float | None:
     return t0
 
 
-def make_log(cfg: WorldConfig, split: str, index: int, root: str) -> dict:
-    """Simulate, label, check and write one log (skipped when its done-marker exists)."""
-    root = Path(root)
-    name = log_name(split, index)
-    marker = root / "done" / split / f"{name}.json"
-    if marker.is_file():
-        return json.loads(marker.read_text())
+@dataclass
+class Drawn:
+    """One accepted episode of a log: the simulation and where its scenes start."""
+
+    template: str
+    attempt: int
+    episode: Episode
+    trace: Trace
+    t0: float  # current time of the first scene
+    transform: np.ndarray  # local -> global (x, y, yaw)
+
+
+def draw_episode(cfg: WorldConfig, split: str, index: int) -> Drawn:
+    """The episode log ``index`` of ``split`` gets: deterministic in (seed, split, index)."""
     names = sorted(k for k, w in cfg.templates.items() if w > 0)
     weights = np.array([cfg.templates[k] for k in names], dtype=float)
     n_scenes = cfg.scenes_per_log[split]
@@ -60,46 +68,59 @@ def make_log(cfg: WorldConfig, split: str, index: int, root: str) -> dict:
         episode, anchor = TEMPLATES[template](rng, "agent")
         trace = simulate(episode)
         t0 = _window(anchor(trace), n_scenes, episode.duration)
-        if t0 is None:
-            continue
-        times = t0 + 0.5 * np.arange(n_scenes)
-        labels = [recorded_label(trace, float(t)) for t in times]
-        lengths = np.array([a.length for a in episode.agents])
-        widths = np.array([a.width for a in episode.agents])
-        violations = step_violations(episode.road, episode.ego.route, trace, lengths, widths)
-        clean = [scene_clean(violations, float(t)) for t in times]
-        transform = np.array([rng.uniform(-3000, 3000), rng.uniform(-3000, 3000), rng.uniform(-np.pi, np.pi)])
-        token_key = ("walt-embedded", cfg.seed, split, index)
-        frames = episode_frames(episode, trace, t0, n_scenes, name, token_key, transform, labels)
-        cut = cut_log(parse_frames(frames, name), frame_interval=1, policy=ReadPolicy(strict=True))
-        if len(cut.tokens) != n_scenes:  # the reader must see exactly the scenes we labelled
-            raise RuntimeError(f"{name}: the reader cuts {len(cut.tokens)} scenes, expected {n_scenes}")
-        road = episode.road.transformed(transform)
-        road.name = name
-        road.save(root / "maps" / f"{name}.json")
-        write_log(root / "navsim_logs" / split / f"{name}.pkl", frames)
-        if split in SCORED_SPLITS:
-            for k in range(n_scenes):
-                write_metric_cache(
-                    root / "metric_cache" / split, build_metric_cache(road, episode.ego.route, frames, k + 3)
-                )
-        stats = {
-            "log": name,
-            "split": split,
-            "template": template,
-            "twin": episode.twin,
-            "cause": episode.cause,
-            "attempts": attempt + 1,
-            "tokens": list(cut.tokens),
-            "behavior": [lab["behavior"] for lab in labels],
-            "braking": [lab["braking"] for lab in labels],
-            "curve": [lab["curve"] for lab in labels],
-            "command": [int(np.argmax(frames[k + 3]["driving_command"])) for k in range(n_scenes)],
-            "clean": {check: [c[check] for c in clean] for check in violations},
-        }
-        atomic_write_json(marker, stats)
-        return stats
-    raise RuntimeError(f"{name}: no usable episode in {MAX_ATTEMPTS} attempts (template weights {cfg.templates})")
+        if t0 is not None:
+            transform = np.array([rng.uniform(-3000, 3000), rng.uniform(-3000, 3000), rng.uniform(-np.pi, np.pi)])
+            return Drawn(template, attempt, episode, trace, t0, transform)
+    raise RuntimeError(
+        f"{log_name(split, index)}: no usable episode in {MAX_ATTEMPTS} attempts (template weights {cfg.templates})"
+    )
+
+
+def make_log(cfg: WorldConfig, split: str, index: int, root: str) -> dict:
+    """Simulate, label, check and write one log (skipped when its done-marker exists)."""
+    root = Path(root)
+    name = log_name(split, index)
+    marker = root / "done" / split / f"{name}.json"
+    if marker.is_file():
+        return json.loads(marker.read_text())
+    n_scenes = cfg.scenes_per_log[split]
+    drawn = draw_episode(cfg, split, index)
+    episode, trace = drawn.episode, drawn.trace
+    times = drawn.t0 + 0.5 * np.arange(n_scenes)
+    labels = [recorded_label(trace, float(t)) for t in times]
+    lengths = np.array([a.length for a in episode.agents])
+    widths = np.array([a.width for a in episode.agents])
+    violations = step_violations(episode.road, episode.ego.route, trace, lengths, widths)
+    clean = [scene_clean(violations, float(t)) for t in times]
+    token_key = ("walt-embedded", cfg.seed, split, index)
+    frames = episode_frames(episode, trace, drawn.t0, n_scenes, name, token_key, drawn.transform, labels)
+    cut = cut_log(parse_frames(frames, name), frame_interval=1, policy=ReadPolicy(strict=True))
+    if len(cut.tokens) != n_scenes:  # the reader must see exactly the scenes we labelled
+        raise RuntimeError(f"{name}: the reader cuts {len(cut.tokens)} scenes, expected {n_scenes}")
+    road = episode.road.transformed(drawn.transform)
+    road.name = name
+    road.save(root / "maps" / f"{name}.json")
+    write_log(root / "navsim_logs" / split / f"{name}.pkl", frames)
+    if split in SCORED_SPLITS:
+        for k in range(n_scenes):
+            cache = build_metric_cache(road, episode.ego.route, frames, k + 3)
+            write_metric_cache(root / "metric_cache" / split, cache)
+    stats = {
+        "log": name,
+        "split": split,
+        "template": drawn.template,
+        "twin": episode.twin,
+        "cause": episode.cause,
+        "attempts": drawn.attempt + 1,
+        "tokens": list(cut.tokens),
+        "behavior": [lab["behavior"] for lab in labels],
+        "braking": [lab["braking"] for lab in labels],
+        "curve": [lab["curve"] for lab in labels],
+        "command": [int(np.argmax(frames[k + 3]["driving_command"])) for k in range(n_scenes)],
+        "clean": {check: [c[check] for c in clean] for check in violations},
+    }
+    atomic_write_json(marker, stats)
+    return stats
 
 
 def _job(args):

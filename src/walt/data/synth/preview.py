@@ -27,8 +27,12 @@ def _to_ego(points: np.ndarray, ego: np.ndarray) -> np.ndarray:
 def _box(x, y, yaw, length, width):
     c, s = np.cos(yaw), np.sin(yaw)
     f, left = np.array([c, s]), np.array([-s, c])
-    return np.array([[x, y] + sx * length / 2 * f + sy * width / 2 * left for sx, sy in
-                     ((1, 1), (-1, 1), (-1, -1), (1, -1), (1, 1))])
+    return np.array(
+        [
+            [x, y] + sx * length / 2 * f + sy * width / 2 * left
+            for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1), (1, 1))
+        ]
+    )
 
 
 def render_scene(frames: list[dict], current: int, road: RoadMap, path: str | Path, title: str = "") -> None:
@@ -58,10 +62,17 @@ def render_scene(frames: list[dict], current: int, road: RoadMap, path: str | Pa
         frame = frames[k]
         alpha = 1.0 if k == current else 0.25
         f_pose = _pose(frame)
-        for box, token in zip(frame["anns"]["gt_boxes"], frame["anns"]["track_tokens"], strict=True):
-            glob = np.array([*(f_pose[:2] + np.array([[np.cos(f_pose[2]), -np.sin(f_pose[2])],
-                                                          [np.sin(f_pose[2]), np.cos(f_pose[2])]]) @ box[:2]),
-                             f_pose[2] + box[6]])
+        for box in frame["anns"]["gt_boxes"]:
+            glob = np.array(
+                [
+                    *(
+                        f_pose[:2]
+                        + np.array([[np.cos(f_pose[2]), -np.sin(f_pose[2])], [np.sin(f_pose[2]), np.cos(f_pose[2])]])
+                        @ box[:2]
+                    ),
+                    f_pose[2] + box[6],
+                ]
+            )
             rel = absolute_to_relative(glob[None], ego)[0]
             fill(_box(rel[0], rel[1], rel[2], box[3], box[4]), color="#1f77b4", alpha=alpha, lw=0)
     hist = absolute_to_relative(np.stack([_pose(f) for f in frames[current - 3 : current + 1]]), ego)
@@ -73,9 +84,11 @@ def render_scene(frames: list[dict], current: int, road: RoadMap, path: str | Pa
     command = COMMANDS[int(np.argmax(now["driving_command"]))]
     label = class_name(walt["behavior"]) if "behavior" in walt else "?"
     tags = [t for t in ("braking", "curve") if walt.get(t)]
-    ax.set_title(f"{title}\ncommand {command} | {label}{' ' + '+'.join(tags) if tags else ''} | "
-                 f"{walt.get('template', '')}{' (twin)' if walt.get('twin') else ''}\n{walt.get('cause', '')}",
-                 fontsize=8)
+    ax.set_title(
+        f"{title}\ncommand {command} | {label}{' ' + '+'.join(tags) if tags else ''} | "
+        f"{walt.get('template', '')}{' (twin)' if walt.get('twin') else ''}\n{walt.get('cause', '')}",
+        fontsize=8,
+    )
     ax.set_xlim(VIEW[3], VIEW[2])
     ax.set_ylim(VIEW[0], VIEW[1])
     ax.set_aspect("equal")

@@ -24,9 +24,12 @@ def _layout(rng, kind):
     else:
         angles, opposite = [0.0, np.pi / 2, np.pi, -np.pi / 2], {0: 2, 2: 0, 1: 3, 3: 1}
     angles = [a + float(rng.uniform(-0.12, 0.12)) for a in angles]
+    probe = [Arm(a, 1, 1) for a in angles]
+    moves = [{movement(probe, k, b) for b in range(len(angles)) if b != k} for k in range(len(angles))]
     n_through = [int(rng.choice([1, 2])) for _ in angles]
-    left = [bool(rng.random() < 0.6) for _ in angles]
-    right = [bool(rng.random() < 0.25) for _ in angles]
+    # a dedicated turn lane only beside through lanes that go straight, and only for a movement that exists
+    left = [bool(rng.random() < 0.6) and {"left", "straight"} <= m for m in moves]
+    right = [bool(rng.random() < 0.25) and {"right", "straight"} <= m for m in moves]
     n_out = [
         n_through[opposite[k]] + left[opposite[k]] if k in opposite else int(rng.choice([1, 2]))
         for k in range(len(angles))
@@ -34,14 +37,13 @@ def _layout(rng, kind):
     return angles, n_through, left, right, n_out
 
 
-def _junction(rng, kind, ego_arm, ego_green_start, green):
+def _junction(rng, kind, ego_arm, ego_green_start, green, speed):
     angles, n_through, left, right, n_out = _layout(rng, kind)
     width = float(rng.uniform(3.3, 3.7))
-    speed = float(rng.uniform(10.0, 15.0))
-    arms = [Arm(a, n_through[k], n_out[k], left[k], right[k], 150.0) for k, a in enumerate(angles)]
+    arms = [Arm(a, n_through[k], n_out[k], left[k], right[k], 200.0) for k, a in enumerate(angles)]
     period = green + YELLOW + CLEARANCE
     j = junction(Ids(), arms, width, speed, (green, YELLOW, CLEARANCE), ego_green_start - ego_arm * period)
-    return j, j.parts.build("junction"), speed
+    return j, j.parts.build("junction")
 
 
 def _lane_for(j, arm, kind, rng):
@@ -76,14 +78,11 @@ def _cross_traffic(make, j, road, rng, ego_arm, skip_lanes=()):
         for lane in j.approach[arm]:
             if lane in skip_lanes or rng.random() < 0.45:
                 continue
-            options = [c for c in road.lanes[lane].successors]
+            options = list(road.lanes[lane].successors)
             conn = options[int(rng.integers(len(options)))]
             path = [lane, conn, road.lanes[conn].successors[0]]
             length = road.lanes[lane].centerline.length
-            if arm == ego_arm:
-                s = length - float(rng.uniform(10, 40))
-            else:
-                s = length - float(rng.uniform(4, 60))
+            s = length - float(rng.uniform(10, 40) if arm == ego_arm else rng.uniform(4, 60))
             agents.append(make(path, s, road.lanes[lane].speed_limit * float(rng.uniform(0.3, 0.8))))
         for lane in j.exits[arm]:
             if rng.random() < 0.4:
@@ -96,18 +95,25 @@ def _distance_to_line(road, lane, trace):
     return road.lanes[lane].centerline.length - s - FRONT
 
 
-def _ego(road, lanes, route, s, v, rng, **kw):
-    return Expert(
-        road,
-        route,
-        lanes,
-        s,
-        v,
-        speed_factor=float(rng.uniform(0.88, 1.0)),
-        reaction=float(rng.uniform(0.6, 1.1)),
-        lane_changes=False,
-        **kw,
-    )
+class _Driver:
+    """The ego's speed choice, made before the map so that light timings can be planned around it."""
+
+    def __init__(self, rng):
+        self.limit = float(rng.uniform(10.0, 15.0))
+        self.factor = float(rng.uniform(0.88, 1.0))
+        self.cruise = self.factor * self.limit
+
+    def ego(self, road, lanes, route, s, moving, rng, reaction=(0.6, 1.1)):
+        return Expert(
+            road,
+            route,
+            lanes,
+            s,
+            self.cruise if moving else 0.0,
+            speed_factor=self.factor,
+            reaction=float(rng.uniform(*reaction)),
+            lane_changes=False,
+        )
 
 
 def turn(rng, prefix, kind=None, red=False, t_junction=False):
@@ -115,18 +121,19 @@ def turn(rng, prefix, kind=None, red=False, t_junction=False):
     layout = "T" if t_junction else "4way"
     ego_arm = 2 if t_junction else 3
     kind = kind or str(rng.choice(["left", "right"]))
+    driver = _Driver(rng)
     d0 = float(rng.uniform(70, 100))
-    v0 = float(rng.uniform(8.0, 11.0))
-    t_arrive = d0 / v0
+    t_arrive = d0 / driver.cruise
     green = float(rng.uniform(t_arrive + 8.0, t_arrive + 14.0)) if not red else float(rng.uniform(8.0, 14.0))
     start = -float(rng.uniform(0.0, 2.0)) if not red else DURATION + 1.0
-    j, road, speed = _junction(rng, layout, ego_arm, start, green)
+    j, road = _junction(rng, layout, ego_arm, start, green, driver.limit)
     lanes, route = _route(j, road, ego_arm, kind, rng)
-    ego = _ego(road, lanes, route, _s_for_distance(road, lanes[0], d0), min(v0, 0.9 * speed), rng)
+    ego = driver.ego(road, lanes, route, _s_for_distance(road, lanes[0], d0), True, rng)
     make = AgentFactory(road, rng, prefix)
     agents = _cross_traffic(make, j, road, rng, ego_arm, skip_lanes=[lanes[0]])
     template = "t_junction" if t_junction else "turn"
-    cause = f"{'T-junction' if t_junction else 'junction'} ahead, {kind} command, light {'red' if red else 'green'}"
+    place = "T-junction" if t_junction else "junction"
+    cause = f"{place} ahead, {kind} command, light {'red' if red else 'green'}"
     ep = Episode(road, ego, agents, DURATION, template, red, cause, {"movement": kind})
     direction = 1 if kind == "left" else -1
 
@@ -135,7 +142,7 @@ def turn(rng, prefix, kind=None, red=False, t_junction=False):
             t = first_time(trace.t, _distance_to_line(road, lanes[0], trace) < 8.0)
             return None if t is None else t - float(rng.uniform(0.0, 1.0))
         events = [e for e in trace.turn_events if e[0] == direction]
-        return None if not events else events[0][2] - float(rng.uniform(1.5, 3.5))
+        return None if not events else events[0][2] - float(rng.uniform(2.5, 3.8))
 
     return ep, anchor
 
@@ -143,17 +150,18 @@ def turn(rng, prefix, kind=None, red=False, t_junction=False):
 def red_light(rng, prefix, green=False):
     """Approaching a light that turns yellow then red (stop); twin: it stays green (go straight)."""
     ego_arm = 3
+    driver = _Driver(rng)
     d0 = float(rng.uniform(80, 110))
-    v0 = float(rng.uniform(9.0, 12.0))
-    d_yellow = float(rng.uniform(35.0, 50.0))
-    t_yellow = (d0 - d_yellow) / v0
-    g = float(rng.uniform(8.0, 14.0))
-    start = t_yellow - g if not green else -float(rng.uniform(0.0, 2.0))
+    d_yellow = float(rng.uniform(40.0, 55.0))
+    t_yellow = (d0 - d_yellow) / driver.cruise
     if green:
-        g = float(rng.uniform(d0 / v0 + 8.0, d0 / v0 + 14.0))
-    j, road, speed = _junction(rng, "4way", ego_arm, start, g)
+        g, start = float(rng.uniform(d0 / driver.cruise + 8.0, d0 / driver.cruise + 14.0)), -float(rng.uniform(0, 2))
+    else:
+        g = float(rng.uniform(8.0, 14.0))
+        start = t_yellow - g
+    j, road = _junction(rng, "4way", ego_arm, start, g, driver.limit)
     lanes, route = _route(j, road, ego_arm, "straight", rng)
-    ego = _ego(road, lanes, route, _s_for_distance(road, lanes[0], d0), min(v0, 0.9 * speed), rng)
+    ego = driver.ego(road, lanes, route, _s_for_distance(road, lanes[0], d0), True, rng)
     make = AgentFactory(road, rng, prefix)
     agents = _cross_traffic(make, j, road, rng, ego_arm, skip_lanes=[lanes[0]])
     cause = "light green" if green else "light turns yellow, then red"
@@ -172,24 +180,33 @@ def red_light(rng, prefix, green=False):
 def start_at_light(rng, prefix, stays_red=False, queue=False):
     """Ego stopped at the line (or behind a queue); the light turns green in the history -> start."""
     ego_arm = 3
+    driver = _Driver(rng)
     t_green = float(rng.uniform(1.5, 3.0) if queue else rng.uniform(3.0, 5.0))
     start = DURATION + 1.0 if stays_red else t_green
-    j, road, speed = _junction(rng, "4way", ego_arm, start, float(rng.uniform(12.0, 18.0)))
+    j, road = _junction(rng, "4way", ego_arm, start, float(rng.uniform(12.0, 18.0)), driver.limit)
     kind = "straight" if rng.random() < 0.8 else str(rng.choice(["left", "right"]))
     lanes, route = _route(j, road, ego_arm, kind, rng)
     make = AgentFactory(road, rng, prefix)
     agents, distance = [], STOP_MARGIN + float(rng.uniform(0.2, 0.8))
     if queue:
-        path = lanes
         front = distance
         for _ in range(int(rng.integers(1, 3))):
-            agent = make(path, 0.0, 0.0)
+            agent = make(lanes, 0.0, 0.0)
             agent.s = road.lanes[lanes[0]].centerline.length - front - agent.length / 2
             agents.append(agent)
-            front += agent.length + float(rng.uniform(2.0, 3.5))
+            front += agent.length + float(rng.uniform(2.0, 2.8))  # closer than the ego's standstill gap
         distance = front
     leader = len(agents) - 1  # the queue vehicle right ahead of the ego
-    ego = _ego(road, lanes, route, _s_for_distance(road, lanes[0], distance), 0.0, rng)
+    # at the line a driver takes a moment after green; in a queue the gap to the leader has to open first
+    ego = driver.ego(
+        road,
+        lanes,
+        route,
+        _s_for_distance(road, lanes[0], distance),
+        False,
+        rng,
+        reaction=(0.6, 1.1) if queue else (1.2, 2.0),
+    )
     agents += _cross_traffic(make, j, road, rng, ego_arm, skip_lanes=[lanes[0]])
     template = "start_queue" if queue else "start_light"
     if queue:

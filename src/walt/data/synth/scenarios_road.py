@@ -148,7 +148,7 @@ def overtake(rng, prefix, direction=None, blocked=False):
             t = first_time(trace.t, gap < 40.0)
             return None if t is None else t - float(rng.uniform(0.5, 2.0))
         events = [e for e in trace.lc_events if e[0] == direction]
-        return None if not events else events[0][2] - float(rng.uniform(1.5, 3.5))
+        return None if not events else events[0][2] - float(rng.uniform(2.5, 3.8))
 
     return ep, anchor
 
@@ -188,6 +188,6 @@ def lane_drop(rng, prefix, twin=False):
             t = first_time(trace.t, s > s_drop - 105.0)
             return None if t is None else t - float(rng.uniform(0.0, 1.5))
         events = [e for e in trace.lc_events if e[0] == direction]
-        return None if not events else events[0][2] - float(rng.uniform(1.5, 3.5))
+        return None if not events else events[0][2] - float(rng.uniform(2.5, 3.8))
 
     return ep, anchor

@@ -139,10 +139,9 @@ def light_gap(road: RoadMap, follower: PathFollower, s_front: float, v: float, t
         state = road.light_state(lane, t)
         if state == "green" or lane in committed:
             continue
-        if state == "yellow":
-            if v * v / (2.0 * max(dist, 0.1)) > YELLOW_DECEL:
-                committed.add(lane)  # too close to stop comfortably: go
-                continue
+        if state == "yellow" and v * v / (2.0 * max(dist, 0.1)) > YELLOW_DECEL:
+            committed.add(lane)  # too close to stop comfortably: go
+            continue
         return dist
     return np.inf
 

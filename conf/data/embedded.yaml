@@ -1,0 +1,32 @@
+# The embedded world's logs, in the stage store under the world's hash (see conf/world/embedded.yaml).
+_target_: walt.data.WaltDataModule
+splits:
+  train:
+    logs_dir: ${walt_world:}/navsim_logs/train
+    logs: null
+    tokens: null
+    frame_interval: 1
+  val:
+    logs_dir: ${walt_world:}/navsim_logs/val
+    logs: null
+    tokens: null
+    frame_interval: 1
+  test:
+    logs_dir: ${walt_world:}/navsim_logs/test
+    logs: null
+    tokens: null
+    frame_interval: 1
+index_dir: ${paths.store}/index
+batch_size: 64
+eval_batch_size: null
+num_workers: 0
+num_history_frames: 4
+num_future_frames: 10
+has_route: true
+strict: true            # the embedded world writes no irregular logs: any irregularity is a bug
+skip_bad: false
+skip_irregular: false
+spacing_tolerance_s: 0.1
+index_workers: 0
+seed: ${seed}
+progress: true
