@@ -108,6 +108,13 @@ def corridor(
     drop: tuple[str, float] | None = None,
 ) -> Corridor:
     """A two-way road along ``ref``; ``drop=("left"|"right", s)`` ends that forward lane at arc length s."""
+    if n_forward < 1 or n_backward < 0 or width <= 0 or speed <= 0:
+        raise ValueError(
+            f"impossible road: {n_forward} forward / {n_backward} backward lanes, width {width} m, "
+            f"speed limit {speed} m/s"
+        )
+    if drop is not None and (n_forward < 2 or drop[0] not in ("left", "right") or not 0 < drop[1] < ref.length):
+        raise ValueError(f"impossible lane drop {drop} on a road of {n_forward} forward lanes and {ref.length:.0f} m")
     spans = [(0, len(ref.points) - 1)]
     if drop is not None:
         k = int(np.searchsorted(ref.s, drop[1]))
@@ -187,6 +194,13 @@ def junction(
 ) -> Junction:
     """A signalised junction with split phasing: each approach in turn gets ``green``, ``yellow``, ``clearance``."""
     green, yellow, clearance = plan
+    if len(arms) < 3 or any(a.n_through < 1 or a.n_out < 1 for a in arms):
+        raise ValueError(
+            f"impossible junction: {len(arms)} arms with through/exit lanes "
+            f"{[(a.n_through, a.n_out) for a in arms]} (needs >= 3 arms, >= 1 lane each way)"
+        )
+    if min(green, yellow) <= 0 or clearance < 0:
+        raise ValueError(f"impossible signal plan green={green}, yellow={yellow}, clearance={clearance}")
     widest = max(max(a.n_through + a.left_lane + a.right_lane, a.n_out) for a in arms)
     mouth = widest * width + corner
     parts = MapParts()
