@@ -34,10 +34,10 @@ format: install  ## ruff format + autofix
 	$(BIN)/ruff format src tests experiments
 	$(BIN)/ruff check --fix src tests experiments
 
-run: install  ## the main job on the embedded default (completed once the embedded world and pipeline stages land)
-	@echo "make run: the embedded world and the training stages are not part of walt yet, so there is no"
-	@echo "main job to run. Until they land, summarise NAVSIM logs you have with:"
-	@echo "  $(BIN)/walt-train stage=data paths.openscene=/path/to/openscene"
+run: install  ## the main job on the embedded default (completed once the training stages land)
+	@echo "make run: the training stages are not part of walt yet, so there is no main job to run."
+	@echo "What runs today: the embedded world and its data summary:"
+	@echo "  $(BIN)/walt-synth && $(BIN)/walt-train stage=data"
 	@exit 2
 
 clean:  ## remove the venv and caches (not walt-outputs/)

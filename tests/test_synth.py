@@ -375,6 +375,6 @@ def test_walt_synth_from_another_folder(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     (entry,) = [p for p in (tmp_path / "walt-outputs" / "store" / "world").iterdir() if p.is_dir()]
     summary = json.loads((entry / "world.json").read_text())
-    assert summary["splits"]["train"]["scenes"] == 12 * 8 and summary["splits"]["val"]["logs"] == 6
+    assert summary["splits"]["train"]["scenes"] == 12 * 6 and summary["splits"]["val"]["logs"] == 6
     previews = list((tmp_path / "walt-outputs" / "logs" / "world").rglob("preview/*.png"))
     assert len(previews) == 2 and all(p.stat().st_size > 5000 for p in previews)

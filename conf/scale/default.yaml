@@ -4,4 +4,4 @@ data:
   batch_size: 64
   num_workers: 0   # the index serves batches faster in-process than worker processes on 2 cores
 world:
-  logs: {train: 1500, val: 200, test: 400}
+  logs: {train: 2000, val: 200, test: 400}

@@ -288,7 +288,7 @@ def junction(
     mouths = [np.asarray(Polygon(rb.polygon).exterior.coords) for rb in parts.roadblocks if rb.id in app_rbs + exit_rbs]
     mouth_pts = [p for poly in mouths for p in poly if np.linalg.norm(p) < mouth + 0.5]
     hull = unary_union([MultiPoint(mouth_pts).convex_hull, *[lanes_poly(ln) for ln in conn_lanes]])
-    inter = hull.convex_hull.buffer(0.3, join_style="mitre")
+    inter = hull.convex_hull.buffer(1.0, join_style="mitre")  # covers the kerb corners a turning footprint sweeps
     parts.intersections.append(Intersection(inter_id, np.asarray(inter.exterior.coords)))
     return Junction(parts, arms, approach, exits, app_rbs, exit_rbs, connectors, connector_rbs, light_ids, mouth)
 

@@ -16,8 +16,8 @@ class WorldConfig:
     """What determines the generated world (``workers``/``progress``/``preview`` do not)."""
 
     seed: int = 0
-    logs: dict[str, int] = field(default_factory=lambda: {"train": 1500, "val": 200, "test": 400})
-    scenes_per_log: dict[str, int] = field(default_factory=lambda: {"train": 8, "val": 5, "test": 5})
+    logs: dict[str, int] = field(default_factory=lambda: {"train": 2000, "val": 200, "test": 400})
+    scenes_per_log: dict[str, int] = field(default_factory=lambda: {"train": 6, "val": 5, "test": 5})
     templates: dict[str, float] = field(default_factory=lambda: {name: 1.0 for name in TEMPLATES})
     workers: int = 2
     progress: bool = True

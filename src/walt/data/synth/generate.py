@@ -1,6 +1,7 @@
 """Generate the embedded world: every log from its own keyed random stream, in parallel, resumably.
 
-Log ``i`` of split ``s`` is drawn from ``numpy.random.default_rng([seed, s, i, attempt])``, so the
+Each split's logs get their templates in exact proportion to the weights (``template_plan``), and
+log ``i`` of split ``s`` is drawn from ``numpy.random.default_rng([seed, s, i, attempt])``, so the
 world does not depend on the number of worker processes. Each log's files are written atomically
 and a ``done/<split>/<log>.json`` marker is written last: an interrupted run resumes with the logs
 that have no marker.
@@ -25,6 +26,7 @@ from walt.data.synth.metric_cache import build_metric_cache, write_metric_cache
 from walt.data.synth.scenarios import TEMPLATES
 from walt.data.synth.simulate import DT, Episode, Trace, simulate
 from walt.utils.io import atomic_write_json, atomic_write_text
+from walt.utils.keyed_random import keyed_permutation
 
 MAX_ATTEMPTS = 8
 PRE_ROLL = 1.0  # seconds simulated before a log's first frame
@@ -57,26 +59,37 @@ class Drawn:
     transform: np.ndarray  # local -> global (x, y, yaw)
 
 
-def draw_episode(cfg: WorldConfig, split: str, index: int) -> Drawn:
-    """The episode log ``index`` of ``split`` gets: deterministic in (seed, split, index)."""
+def template_plan(cfg: WorldConfig, split: str) -> list[str]:
+    """The template of every log of ``split``: counts proportional to the weights (largest remainder),
+    spread over the log indices by a permutation keyed by (seed, split), so shares are exact."""
+    n = cfg.logs[split]
     names = sorted(k for k, w in cfg.templates.items() if w > 0)
     weights = np.array([cfg.templates[k] for k in names], dtype=float)
+    quota = n * weights / weights.sum()
+    counts = np.floor(quota).astype(int)
+    for k in np.argsort(-(quota - counts), kind="stable")[: n - counts.sum()]:
+        counts[k] += 1
+    plan = [name for name, c in zip(names, counts, strict=True) for _ in range(c)]
+    order = keyed_permutation(cfg.seed, n, "templates", split)
+    return [plan[k] for k in order]
+
+
+def draw_episode(cfg: WorldConfig, split: str, index: int, template: str | None = None) -> Drawn:
+    """The episode of log ``index`` of ``split``: deterministic in (seed, split, index)."""
+    template = template or template_plan(cfg, split)[index]
     n_scenes = cfg.scenes_per_log[split]
     for attempt in range(MAX_ATTEMPTS):
         rng = np.random.default_rng([cfg.seed, SPLITS.index(split), index, attempt])
-        template = names[int(rng.choice(len(names), p=weights / weights.sum()))]
         episode, anchor = TEMPLATES[template](rng, "agent")
         trace = simulate(episode)
         t0 = _window(anchor(trace), n_scenes, episode.duration)
         if t0 is not None:
             transform = np.array([rng.uniform(-3000, 3000), rng.uniform(-3000, 3000), rng.uniform(-np.pi, np.pi)])
             return Drawn(template, attempt, episode, trace, t0, transform)
-    raise RuntimeError(
-        f"{log_name(split, index)}: no usable episode in {MAX_ATTEMPTS} attempts (template weights {cfg.templates})"
-    )
+    raise RuntimeError(f"{log_name(split, index)}: no usable {template} episode in {MAX_ATTEMPTS} attempts")
 
 
-def make_log(cfg: WorldConfig, split: str, index: int, root: str) -> dict:
+def make_log(cfg: WorldConfig, split: str, index: int, root: str, template: str | None = None) -> dict:
     """Simulate, label, check and write one log (skipped when its done-marker exists)."""
     root = Path(root)
     name = log_name(split, index)
@@ -84,7 +97,7 @@ def make_log(cfg: WorldConfig, split: str, index: int, root: str) -> dict:
     if marker.is_file():
         return json.loads(marker.read_text())
     n_scenes = cfg.scenes_per_log[split]
-    drawn = draw_episode(cfg, split, index)
+    drawn = draw_episode(cfg, split, index, template)
     episode, trace = drawn.episode, drawn.trace
     times = drawn.t0 + 0.5 * np.arange(n_scenes)
     labels = [recorded_label(trace, float(t)) for t in times]
@@ -130,7 +143,7 @@ def _job(args):
 def generate(cfg: WorldConfig, root: str | Path) -> dict:
     """Write the whole world under ``root``; returns the per-log statistics and the wall time."""
     root = Path(root)
-    jobs = [(cfg, split, i, str(root)) for split in SPLITS for i in range(cfg.logs[split])]
+    jobs = [(cfg, split, i, str(root), t) for split in SPLITS for i, t in enumerate(template_plan(cfg, split))]
     started = time.perf_counter()
     bar = tqdm(total=len(jobs), desc="embedded world", unit="log", disable=not cfg.progress)
     logs = []

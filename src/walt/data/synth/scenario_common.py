@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from walt.data.synth.roadmap import RoadMap
@@ -58,6 +56,3 @@ class AgentFactory:
 def first_time(t: np.ndarray, mask: np.ndarray) -> float | None:
     idx = np.flatnonzero(mask)
     return float(t[idx[0]]) if len(idx) else None
-
-
-Anchor = Callable[[object], float | None]  # trace -> time the first scene's window is placed around

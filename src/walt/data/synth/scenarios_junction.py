@@ -134,7 +134,7 @@ def turn(rng, prefix, kind=None, red=False, t_junction=False):
     template = "t_junction" if t_junction else "turn"
     place = "T-junction" if t_junction else "junction"
     cause = f"{place} ahead, {kind} command, light {'red' if red else 'green'}"
-    ep = Episode(road, ego, agents, DURATION, template, red, cause, {"movement": kind})
+    ep = Episode(road, ego, agents, DURATION, template, red, cause)
     direction = 1 if kind == "left" else -1
 
     def anchor(trace):
@@ -165,7 +165,7 @@ def red_light(rng, prefix, green=False):
     make = AgentFactory(road, rng, prefix)
     agents = _cross_traffic(make, j, road, rng, ego_arm, skip_lanes=[lanes[0]])
     cause = "light green" if green else "light turns yellow, then red"
-    ep = Episode(road, ego, agents, DURATION, "red_light", green, cause, {})
+    ep = Episode(road, ego, agents, DURATION, "red_light", green, cause)
     late = float(rng.choice([0.8, YELLOW + 0.8])) + float(rng.uniform(0.0, 0.5))  # yellow or red visible
 
     def anchor(trace):
@@ -213,7 +213,7 @@ def start_at_light(rng, prefix, stays_red=False, queue=False):
         cause = "leader stays stopped" if stays_red else "leader moves off"
     else:
         cause = "light stays red" if stays_red else "light turns green"
-    ep = Episode(road, ego, agents, DURATION, template, stays_red, cause, {"movement": kind})
+    ep = Episode(road, ego, agents, DURATION, template, stays_red, cause)
     lag = float(rng.uniform(0.7, 1.0))
 
     def anchor(trace):

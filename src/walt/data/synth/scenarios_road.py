@@ -140,7 +140,7 @@ def overtake(rng, prefix, direction=None, blocked=False):
         elif rng.random() < 0.5:
             agents.append(make(_route_lanes(c, i), s_lead + float(rng.uniform(90, 160)), speed * 0.9))
     cause = "slow leader, adjacent lane occupied" if blocked else "slow leader, adjacent lane free"
-    ep = Episode(road, ego, agents, DURATION, "overtake", blocked, cause, {"direction": direction})
+    ep = Episode(road, ego, agents, DURATION, "overtake", blocked, cause)
 
     def anchor(trace):
         if blocked:  # same moment the free case would change lanes: 35 m behind the leader
@@ -168,8 +168,6 @@ def lane_drop(rng, prefix, twin=False):
     for i in range(n_forward):
         if i != dropping and i != lane_index and rng.random() < 0.5:
             agents.append(make(_route_lanes(c, i), s0 + float(rng.uniform(80, 150)), speed * 0.9))
-    if twin and rng.random() < 0.5:  # someone ahead in the dropping lane merges too late to matter
-        agents.append(make(_route_lanes(c, dropping), s_drop + 30.0, speed, parked=False))
     ep = Episode(
         road,
         ego,
@@ -178,7 +176,6 @@ def lane_drop(rng, prefix, twin=False):
         "lane_drop",
         twin,
         "ego lane continues" if twin else f"{side} lane ends ahead",
-        {"side": side},
     )
     direction = 1 if side == "right" else -1
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,7 +24,6 @@ class Episode:
     template: str
     twin: bool
     cause: str
-    meta: dict = field(default_factory=dict)
 
 
 @dataclass
