@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 from pathlib import Path
 
 import numpy as np
 
 from walt.data.behavior import BEHAVIOR_CLASSES, OTHER
 from walt.data.index import SceneFilter, SceneIndex
+from walt.utils.machine import describe
 
 NAMES = [*BEHAVIOR_CLASSES, "other"]
 COMMANDS = ("left", "straight", "right", "unknown")
@@ -45,7 +45,7 @@ def main() -> None:
         "Commands: `walt-synth` (scale=default, world.seed=0, 2 worker processes), then "
         f"`python experiments/world_report.py --world <store>/world/{root.name}`.",
         "",
-        f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}; 2 cores. "
+        f"Machine: {describe()}. "
         f"Generation wall time: **{summary['seconds']:.0f} s** with {summary['workers']} workers "
         f"(`build_seconds` {manifest['build_seconds']:.0f} s in the stage manifest).",
         "",
@@ -90,6 +90,10 @@ def main() -> None:
         "",
     ]
     lines += _table(NAMES, NAMES, conf.tolist()) + [""]
+    lines += ["Turns, starts and standing agree almost exactly. Most disagreement is lane changes that are "
+              "still under way at 4 s with the heading not yet turning back: from the trajectory alone they "
+              "look like the entry of a bend, so the rule calls them `straight` (it has no map); the recorded "
+              "label knows the lane boundary is crossed within the 4 s.", ""]
 
     lines += [
         "## The expert's clean-scene rates",

@@ -97,3 +97,19 @@ def test_curve_tag_is_for_bends_not_turns():
     x = 0.75 * T**2
     label, _, curve = _label(_traj(x * np.cos(phi), x * np.sin(phi) / 3, phi), 0.0, history=still)
     assert label == CLASS_INDEX["start"] and curve
+
+
+@pytest.mark.parametrize(("sign", "name"), [(1, "left_lane_change"), (-1, "right_lane_change")])
+def test_lane_change_still_under_way(sign, name):
+    # 3.5 m over 5 s: at 4 s the ego is 3.1 m across, its heading a third of the way back from the peak
+    s = T / 5.0
+    y = sign * 3.5 * (3 * s**2 - 2 * s**3)
+    heading = np.arctan2(sign * 3.5 * (6 * s - 6 * s**2) / 5.0, 10.0)
+    assert _label(_traj(10 * T, y, heading), 10.0)[0] == CLASS_INDEX[name]
+
+
+def test_curve_entry_with_growing_heading_stays_straight():
+    phi = 0.3 * (T / 4.0) ** 2  # the heading only grows: a bend, not a lane change
+    x = 12.0 * T
+    y = np.cumsum(np.r_[0.0, np.diff(x)] * np.sin(phi))
+    assert _label(_traj(x, y, phi), 12.0)[0] == CLASS_INDEX["straight"]

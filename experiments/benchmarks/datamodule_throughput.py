@@ -22,6 +22,7 @@ from torch.utils.data import DataLoader, Dataset
 from walt.data import WaltDataModule
 from walt.data.navsim import cut_log, parse_frames, read_log, write_log
 from walt.data.navsim.frames import toy_drive_frames
+from walt.utils.machine import cpu_name
 
 
 class PickleDataset(Dataset):
@@ -53,14 +54,6 @@ def samples_per_second(loader, max_samples):
         if n >= max_samples:
             break
     return n / (time.perf_counter() - start)
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
 
 
 def main() -> None:
@@ -106,7 +99,7 @@ def main() -> None:
             pickle_rates.append(samples_per_second(pickle_loader, args.pickle_samples))
 
     idx, pkl = statistics.median(index_rates), statistics.median(pickle_rates)
-    cpu = _cpu_name()
+    cpu = cpu_name()
     index_runs = ", ".join(f"{r:,.0f}" for r in index_rates)
     pickle_runs = ", ".join(f"{r:,.0f}" for r in pickle_rates)
     table = f"""# DataModule throughput: scene index vs. re-reading pickles

@@ -14,8 +14,10 @@ Rule (all quantities in the current rear-axle frame; ``p_k`` the target poses at
 4. turn, ``|theta| >= 0.5 rad`` (about 29 deg)                           -> left_turn / right_turn by sign
 5. lane change: a path whose heading moves monotonically from 0 to ``theta`` ends with
    ``y`` between 0 and ``L sin(theta)``; lateral displacement beyond that envelope by >= 1.0 m
-   needs an S-shaped path, i.e. a lane change -> left / right by the sign of the excess.
-   (A lane change still in progress at 4 s, with its heading not yet back, stays ``straight``.)
+   needs an S-shaped path, i.e. a lane change -> left / right by the sign of the excess. A lane
+   change still under way at 4 s counts too once its heading has turned back: ``|y| >= 1 m``,
+   the heading peak (>= 0.03 rad) on the side of ``y``, and ``|theta|`` at least 30% below the peak.
+   (One whose heading has not started back yet looks like a bend and stays ``straight``.)
 6. otherwise ``straight`` (curved roads included).
 
 Tags: ``braking`` if the current speed is >= 1 m/s and some 0.5 s segment of the target is driven
@@ -27,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-RULE_VERSION = 1  # bump when the rule below changes: it keys the scene-index caches
+RULE_VERSION = 2  # bump when the rule below changes: it keys the scene-index caches
 
 BEHAVIOR_CLASSES = ("left_lane_change", "left_turn", "right_lane_change", "right_turn", "start", "straight")
 OTHER = -1
@@ -39,6 +41,8 @@ START_MAX_HISTORY_M = 1.0
 MOVE_MIN_M = 2.0
 TURN_HEADING_RAD = 0.5
 LANE_CHANGE_EXCESS_M = 1.0
+LANE_CHANGE_PEAK_RAD = 0.03
+LANE_CHANGE_RETURN = 0.3
 BRAKE_MIN_SPEED = 1.0
 BRAKE_DROP = 2.0
 CURVE_HEADING_RAD = 0.15
@@ -76,10 +80,18 @@ def label_behavior(
     reach = length * np.sin(np.clip(theta, -np.pi / 2, np.pi / 2))  # the envelope is only used below 0.5 rad
     excess = y - np.clip(y, np.minimum(0.0, reach), np.maximum(0.0, reach))
 
+    unwrapped = np.unwrap(headings, axis=1)
+    peak = unwrapped[np.arange(n), np.argmax(np.abs(unwrapped), axis=1)]
+    returning = (
+        (np.abs(y) >= LANE_CHANGE_EXCESS_M)
+        & (np.sign(peak) == np.sign(y))
+        & (np.abs(peak) >= LANE_CHANGE_PEAK_RAD)
+        & (np.abs(theta) <= (1.0 - LANE_CHANGE_RETURN) * np.abs(peak))
+    )
+    side = np.where(np.abs(excess) >= LANE_CHANGE_EXCESS_M, np.sign(excess), np.where(returning, np.sign(y), 0.0))
     behavior = np.full(n, CLASS_INDEX["straight"], dtype=np.int8)
-    lane_change = np.abs(excess) >= LANE_CHANGE_EXCESS_M
-    behavior[lane_change & (excess > 0)] = CLASS_INDEX["left_lane_change"]
-    behavior[lane_change & (excess < 0)] = CLASS_INDEX["right_lane_change"]
+    behavior[side > 0] = CLASS_INDEX["left_lane_change"]
+    behavior[side < 0] = CLASS_INDEX["right_lane_change"]
     turn = np.abs(theta) >= TURN_HEADING_RAD
     behavior[turn & (theta > 0)] = CLASS_INDEX["left_turn"]
     behavior[turn & (theta < 0)] = CLASS_INDEX["right_turn"]

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 
 from walt.data.synth.scenarios import TEMPLATES
 
+GENERATOR_VERSION = 1  # bump whenever the generator's output changes for the same config: it keys the store
 SPLITS = ("train", "val", "test")
 SCORED_SPLITS = ("val", "test")
 
@@ -60,4 +61,5 @@ class WorldConfig:
         for k in ("workers", "progress", "preview"):
             d.pop(k)
         d["templates"] = {k: v for k, v in sorted(self.templates.items()) if v > 0}
+        d["generator_version"] = GENERATOR_VERSION
         return d
