@@ -90,10 +90,13 @@ def main() -> None:
         "",
     ]
     lines += _table(NAMES, NAMES, conf.tolist()) + [""]
-    lines += ["Turns, starts and standing agree almost exactly. Most disagreement is lane changes that are "
-              "still under way at 4 s with the heading not yet turning back: from the trajectory alone they "
-              "look like the entry of a bend, so the rule calls them `straight` (it has no map); the recorded "
-              "label knows the lane boundary is crossed within the 4 s.", ""]
+    lines += [
+        "Turns, starts and standing agree almost exactly. Most disagreement is lane changes that are "
+        "still under way at 4 s with the heading not yet turning back: from the trajectory alone they "
+        "look like the entry of a bend, so the rule calls them `straight` (it has no map); the recorded "
+        "label knows the lane boundary is crossed within the 4 s.",
+        "",
+    ]
 
     lines += [
         "## The expert's clean-scene rates",
@@ -108,6 +111,16 @@ def main() -> None:
     lines += ["", "## Templates (logs per split)", ""]
     templates = sorted({t for s in cols for t in splits[s]["templates"]})
     lines += _table(templates, cols, [[splits[s]["templates"].get(t, 0) for s in cols] for t in templates])
+    lines += [
+        "",
+        "## Preview",
+        "",
+        "`walt-synth preview=9` renders scenes like these (test split; orange: ego with its "
+        "history, purple: the logged 4 s future, blue: other vehicles with their history faded, connectors "
+        "green/red by light):",
+        "",
+        "![nine test scenes](embedded_world_preview.png)",
+    ]
     Path(args.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
