@@ -10,6 +10,7 @@ import torch
 
 from walt.data import WaltDataModule
 from walt.data.sampler import GlobalPermutationSampler
+from walt.tasks.callbacks import DestroyProcessGroupAtExit
 from walt.utils.keyed_random import KeyedRandom
 
 SEED = 3
@@ -60,6 +61,7 @@ def test_ddp_global_batches_equal_single_process(split_specs, tmp_path, monkeypa
         enable_progress_bar=False,
         enable_model_summary=False,
         default_root_dir=tmp_path,
+        callbacks=[DestroyProcessGroupAtExit()],
     )
     trainer.fit(Recorder(str(out)), dm)
     record = json.loads(out.read_text())
