@@ -4,6 +4,8 @@ defaults:
   - paths: default
   - hydra: default
   - world: embedded
+  - world_model: embedded
+  - tokens: default
   - data: embedded
   - trainer: cpu
   - scale: default
@@ -12,5 +14,3 @@ defaults:
 
 stage: all          # a registered stage name, or `all` for the chain of the chosen experiment
 seed: 0             # drives Stage 1, Stage 2 and sampling only
-world_model:
-  seed: 0           # the frozen world model's pretraining (shared likewise)

@@ -17,6 +17,8 @@ splits:
     tokens: null
     frame_interval: 1
 index_dir: ${paths.store}/index
+token_store: ${walt_tokens:}            # wm_tokens in every sample, from the token store
+token_store_hash: ${walt_world_model_hash:}   # the store must come from this run's world model
 batch_size: 64
 eval_batch_size: null
 num_workers: 0

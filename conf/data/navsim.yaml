@@ -18,6 +18,8 @@ splits:
     tokens: null
     frame_interval: 1
 index_dir: ${paths.store}/index
+token_store: null           # a token store of your world model (README "Using your own world model")
+token_store_hash: null
 batch_size: 64          # global batch; each of R ranks loads batch_size / R
 eval_batch_size: null   # null: batch_size
 num_workers: 0

@@ -5,3 +5,6 @@ data:
   num_workers: 0   # the index serves batches faster in-process than worker processes on 2 cores
 world:
   logs: {train: 2000, val: 200, test: 400}
+world_model:
+  model: {width: 16, d_model: 128, layers: 2, heads: 4}
+  train: {epochs: 4, batch_size: 64}

@@ -6,3 +6,7 @@ data:
   index_workers: 8
 world:
   logs: {train: 12000, val: 1000, test: 2000}
+world_model:
+  grid: {size: 128, resolution: 0.5, x_min: -16.0}
+  model: {raster: 128, grid: 8, width: 64, d_model: 256, layers: 4, heads: 8}
+  train: {epochs: 30, batch_size: 256}

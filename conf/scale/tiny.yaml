@@ -8,3 +8,8 @@ trainer:
   log_every_n_steps: 1
 world:
   logs: {train: 12, val: 6, test: 6}
+world_model:
+  model: {width: 8, d_model: 32, layers: 1, heads: 2}
+  train: {epochs: 2, batch_size: 16}
+tokens:
+  batch_size: 64

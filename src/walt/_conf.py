@@ -29,18 +29,33 @@ def _world_dir(*, _root_) -> str:
     return str(world_entry(_root_.paths.store, _root_.world).path)
 
 
+def _tokens_dir(*, _root_) -> str:
+    from walt.stages.tokens import token_store_path
+
+    return token_store_path(_root_)
+
+
+def _world_model_hash(*, _root_) -> str | None:
+    from walt.stages.tokens import token_store_hash
+
+    return token_store_hash(_root_)
+
+
 def register_resolvers() -> None:
     """OmegaConf resolvers walt's configs use.
 
     ``${walt_stages:}`` lists the registered stages; ``${walt_cwd:}`` is the folder walt-train
     was started in (unlike ``${hydra:runtime.cwd}`` it also resolves while Hydra sets up a sweep);
-    ``${walt_world:}`` is the stage-store folder of the embedded world the config describes.
+    ``${walt_world:}``, ``${walt_tokens:}`` and ``${walt_world_model_hash:}`` name the stage-store
+    folders (and the world-model hash) the config's embedded world, world model and tokens have.
     """
     from omegaconf import OmegaConf
 
     OmegaConf.register_new_resolver("walt_stages", _stage_help, replace=True)
     OmegaConf.register_new_resolver("walt_cwd", os.getcwd, replace=True)
     OmegaConf.register_new_resolver("walt_world", _world_dir, replace=True)
+    OmegaConf.register_new_resolver("walt_tokens", _tokens_dir, replace=True)
+    OmegaConf.register_new_resolver("walt_world_model_hash", _world_model_hash, replace=True)
 
 
 def config_dir() -> str:

@@ -19,8 +19,17 @@ from walt.utils.io import atomic_write_json
 log = logging.getLogger("walt")
 
 
+def _single_log_output() -> None:
+    """Lightning adds its own console handlers; under Hydra's logging they would print every line twice."""
+    for name in ("lightning.pytorch", "lightning.fabric"):
+        logger = logging.getLogger(name)
+        logger.handlers.clear()
+        logger.propagate = True
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run the stages ``cfg.stage`` names; returns ``{stage: result}`` and writes ``stages.json``."""
+    _single_log_output()
     plan = stage_plan(cfg)
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     ctx = StageContext(store=StageStore(cfg.paths.store), output_dir=output_dir)

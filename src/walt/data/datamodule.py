@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 from collections.abc import Mapping
 from typing import Any
 
@@ -19,6 +20,7 @@ from walt.data.tokens import TokenSource
 from walt.utils.keyed_random import keyed_generator
 
 SPLITS = ("train", "val", "test")
+log = logging.getLogger(__name__)
 
 
 class WaltDataModule(L.LightningDataModule):
@@ -36,6 +38,9 @@ class WaltDataModule(L.LightningDataModule):
         index_workers: processes used to parse logs when an index is (re)built.
         seed: keys the per-epoch permutation of the training set.
         token_source: world-model tokens (``wm_tokens`` in every sample) or ``None``.
+        token_store: a token-store directory to read ``wm_tokens`` from (instead of ``token_source``).
+        token_store_hash: the world-model config hash the store must have been built with (``None``:
+            not checked, a warning names the store's hash).
     """
 
     def __init__(
@@ -55,6 +60,8 @@ class WaltDataModule(L.LightningDataModule):
         index_workers: int = 0,
         seed: int = 0,
         token_source: TokenSource | None = None,
+        token_store: str | None = None,
+        token_store_hash: str | None = None,
         progress: bool = True,
     ):
         super().__init__()
@@ -82,7 +89,11 @@ class WaltDataModule(L.LightningDataModule):
         self.policy = ReadPolicy(strict, skip_bad, skip_irregular, spacing_tolerance_s)
         self.index_workers = int(index_workers)
         self.seed = int(seed)
+        if token_source is not None and token_store is not None:
+            raise ValueError("give token_source or token_store, not both")
         self.token_source = token_source
+        self.token_store = token_store
+        self.token_store_hash = token_store_hash
         self.progress = progress
         self.splits: dict[str, Split] = {}
         self.datasets: dict[str, SceneDataset] = {}
@@ -109,6 +120,16 @@ class WaltDataModule(L.LightningDataModule):
             return
         if not self.splits:
             self.splits = self.build_splits()
+        if self.token_store is not None and self.token_source is None:
+            from walt.data.token_store import TokenStore
+
+            self.token_source = TokenStore(self.token_store, self.token_store_hash)
+            if self.token_store_hash is None:
+                log.warning(
+                    "token store %s (world-model hash %s) used without a hash check",
+                    self.token_store,
+                    self.token_source.config_hash,
+                )
         self.datasets = {name: SceneDataset(s.index, name, self.token_source) for name, s in self.splits.items()}
 
     # -------------------------------------------------------------- loaders

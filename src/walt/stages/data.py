@@ -44,7 +44,7 @@ def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
                 f"the embedded world {entry.hash} has not been generated yet: run `walt-synth` "
                 "(or `walt-train stage=world`) with the same world/scale options first"
             )
-    datamodule = instantiate(cfg.data)
+    datamodule = instantiate(cfg.data, token_store=None, token_store_hash=None)  # the summary needs no tokens
     splits = datamodule.build_splits()
     data_cfg = OmegaConf.to_container(cfg.data, resolve=True)
     logs = {name: [(e.name, *e.fingerprint) for e in s.index.logs] for name, s in splits.items()}

@@ -1,0 +1,5 @@
+# How the frozen world model's tokens are stored (walt.data.token_store).
+dtype: float16
+pool: null                  # null, "mean", or "avg<h>x<w>" (e.g. avg4x4) to store pooled grids
+shard_rows: 4096
+batch_size: 256             # scenes encoded per batch

@@ -1,0 +1,287 @@
+"""The world-model token store: the interface between any world model and WALT.
+
+A directory with ``manifest.json`` and float16 ``.npy`` shards, read through memory maps::
+
+    {"format": "walt-token-store", "version": 1,
+     "world_model": {"name": str, "config_hash": str},
+     "splits": [str], "dtype": "float16", "token_shape": [M, d_w], "grid": [h, w] | null,
+     "storage": {"pool": null | "mean" | "avg<h>x<w>", "source_tokens": [M0, d_w]},
+     "rows": N, "shards": [{"file": "tokens-00000.npy", "rows": [start, end], "sha256": hex}],
+     "tokens": {scene_token: row}, "split_rows": {split: [start, end]}}
+
+Writers append rows shard by shard; each shard is written atomically and recorded in
+``progress.json`` with its sha256 and scene tokens, so an interrupted write resumes after the
+last complete shard without duplicate or missing rows. The manifest is written last.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from walt.utils.io import atomic_open, atomic_write_json
+
+FORMAT = "walt-token-store"
+VERSION = 1
+MANIFEST, PROGRESS = "manifest.json", "progress.json"
+
+
+class TokenStoreError(ValueError):
+    """A token store that cannot be used as it is; the message names the file or scene token."""
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 22) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def pool_tokens(tokens: np.ndarray, grid: tuple[int, int] | None, pool: str | None) -> np.ndarray:
+    """(B, M, d) -> pooled tokens: ``"mean"`` (B, 1, d) or ``"avg<h>x<w>"`` average-pooled on the grid."""
+    if pool is None:
+        return tokens
+    if pool == "mean":
+        return tokens.mean(axis=1, keepdims=True)
+    if pool.startswith("avg") and grid is not None:
+        h, w = (int(v) for v in pool[3:].split("x"))
+        gh, gw = grid
+        if gh % h or gw % w:
+            raise TokenStoreError(f"cannot pool a {gh}x{gw} grid to {h}x{w}")
+        b, _, d = tokens.shape
+        x = tokens.reshape(b, h, gh // h, w, gw // w, d).mean(axis=(2, 4))
+        return x.reshape(b, h * w, d)
+    raise TokenStoreError(f"unknown pooling {pool!r} (use null, 'mean' or 'avg<h>x<w>' on a grid)")
+
+
+class TokenStoreWriter:
+    """Append (scene token, tokens) rows to a store under construction in ``root``.
+
+    Rows must be appended in a deterministic order: on reopening, the writer reports how many rows
+    are already stored (``rows_done``) and the caller skips that many.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        *,
+        name: str,
+        config_hash: str,
+        token_shape: Sequence[int],
+        grid: Sequence[int] | None = None,
+        pool: str | None = None,
+        dtype: str = "float16",
+        shard_rows: int = 4096,
+    ):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.meta = {
+            "name": name,
+            "config_hash": config_hash,
+            "grid": list(grid) if grid else None,
+            "pool": pool,
+            "dtype": dtype,
+            "source_tokens": list(token_shape),
+            "shard_rows": int(shard_rows),
+        }
+        shape = pool_tokens(np.zeros((1, *token_shape), np.float32), tuple(grid) if grid else None, pool).shape[1:]
+        self.token_shape = tuple(int(v) for v in shape)
+        self.dtype = np.dtype(dtype)
+        progress = self.root / PROGRESS
+        if progress.is_file():
+            state = json.loads(progress.read_text())
+            if state["meta"] != self.meta:
+                raise TokenStoreError(f"{progress}: a different store is under construction here ({state['meta']})")
+            self.shards, self.split_rows = state["shards"], state["split_rows"]
+        else:
+            self.shards, self.split_rows = [], {}
+        for shard in self.shards:  # a shard is only trusted if it is still intact
+            if sha256_file(self.root / shard["file"]) != shard["sha256"]:
+                raise TokenStoreError(f"{self.root / shard['file']}: checksum mismatch in an interrupted store")
+        self.rows_done = self.shards[-1]["rows"][1] if self.shards else 0
+        self._buf_tokens: list[str] = []
+        self._buf: list[np.ndarray] = []
+
+    def _save_progress(self) -> None:
+        atomic_write_json(
+            self.root / PROGRESS, {"meta": self.meta, "shards": self.shards, "split_rows": self.split_rows}
+        )
+
+    def mark_split(self, split: str, start: int, end: int) -> None:
+        self.split_rows[split] = [int(start), int(end)]
+
+    def append(self, tokens: Sequence[str], values: np.ndarray) -> None:
+        values = pool_tokens(
+            np.asarray(values), tuple(self.meta["grid"]) if self.meta["grid"] else None, self.meta["pool"]
+        )
+        if values.shape[1:] != self.token_shape or len(values) != len(tokens):
+            raise TokenStoreError(f"expected {len(tokens)} rows of tokens {self.token_shape}, got {values.shape}")
+        if not np.isfinite(values).all():
+            bad = [tokens[i] for i in np.flatnonzero(~np.isfinite(values).reshape(len(values), -1).all(1))]
+            raise TokenStoreError(f"scene {bad[0]}: non-finite world-model tokens")
+        self._buf_tokens += list(tokens)
+        self._buf.append(values.astype(self.dtype))
+        while len(self._buf_tokens) >= self.meta["shard_rows"]:
+            self._flush(self.meta["shard_rows"])
+
+    def _flush(self, rows: int | None = None) -> None:
+        """Write the first ``rows`` buffered rows (all of them by default) as the next shard."""
+        if not self._buf_tokens:
+            return
+        data = np.concatenate(self._buf)
+        rows = len(data) if rows is None else rows
+        data, rest = data[:rows], data[rows:]
+        tokens, self._buf_tokens = self._buf_tokens[:rows], self._buf_tokens[rows:]
+        self._buf = [rest] if len(rest) else []
+        start = self.rows_done
+        name = f"tokens-{len(self.shards):05d}.npy"
+        with atomic_open(self.root / name, "wb") as f:
+            np.save(f, data)
+        shard = {
+            "file": name,
+            "rows": [start, start + len(data)],
+            "sha256": sha256_file(self.root / name),
+            "tokens": tokens,
+        }
+        self.shards.append(shard)
+        self.rows_done += len(data)
+        self._save_progress()
+
+    def close(self, splits: Sequence[str]) -> Path:
+        """Flush, then write the manifest; returns its path."""
+        self._flush()
+        mapping = {}
+        for shard in self.shards:
+            for k, token in enumerate(shard["tokens"]):
+                if token in mapping:
+                    raise TokenStoreError(f"scene {token} was written twice")
+                mapping[token] = shard["rows"][0] + k
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            "world_model": {"name": self.meta["name"], "config_hash": self.meta["config_hash"]},
+            "splits": list(splits),
+            "dtype": self.dtype.name,
+            "token_shape": list(self.token_shape),
+            "grid": _pooled_grid(self.meta["grid"], self.meta["pool"]),
+            "storage": {"pool": self.meta["pool"], "source_tokens": self.meta["source_tokens"]},
+            "rows": self.rows_done,
+            "shards": [{k: s[k] for k in ("file", "rows", "sha256")} for s in self.shards],
+            "split_rows": self.split_rows,
+            "tokens": mapping,
+        }
+        atomic_write_json(self.root / MANIFEST, manifest)
+        return self.root / MANIFEST
+
+
+def _pooled_grid(grid, pool):
+    if grid is None or pool is None:
+        return grid
+    if pool == "mean":
+        return [1, 1]
+    return [int(v) for v in pool[3:].split("x")]
+
+
+def write_token_store(
+    root: str | Path, items: Iterable[tuple[Sequence[str], np.ndarray]], splits: Sequence[str], **writer_args
+) -> Path:
+    """Write ``(scene tokens, (B, M, d_w) array)`` batches into a store at ``root`` (no resume)."""
+    writer = TokenStoreWriter(root, **writer_args)
+    if writer.rows_done:
+        raise TokenStoreError(f"{root}: already holds rows; use TokenStoreWriter to resume")
+    for tokens, values in items:
+        writer.append(tokens, values)
+    return writer.close(splits)
+
+
+class TokenStore:
+    """A finished store, opened read-only through memory maps (a ``walt.data.tokens.TokenSource``)."""
+
+    def __init__(self, root: str | Path, expected_hash: str | None = None):
+        self.root = Path(root)
+        path = self.root / MANIFEST
+        if not path.is_file():
+            raise TokenStoreError(f"{path}: no token store here (build it with walt-cache)")
+        try:
+            self.manifest = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise TokenStoreError(f"{path}: unreadable manifest ({e})") from None
+        m = self.manifest
+        if m.get("format") != FORMAT or m.get("version") != VERSION:
+            raise TokenStoreError(f"{path}: not a {FORMAT} v{VERSION} manifest")
+        got = m["world_model"]["config_hash"]
+        if expected_hash is not None and got != expected_hash:
+            raise TokenStoreError(
+                f"{path}: tokens of world model {m['world_model']['name']} with config hash {got}, but this run's "
+                f"world model has {expected_hash}: the tokens are stale; rebuild them with walt-cache"
+            )
+        self.token_shape = tuple(m["token_shape"])
+        self.grid = tuple(m["grid"]) if m["grid"] else None
+        self._row = m["tokens"]
+        self._shards, self._starts = [], []
+        expected_rows = 0
+        for shard in m["shards"]:
+            file = self.root / shard["file"]
+            start, end = shard["rows"]
+            if start != expected_rows:
+                raise TokenStoreError(f"{file}: rows start at {start}, expected {expected_rows}")
+            try:
+                arr = np.load(file, mmap_mode="r")
+            except (OSError, ValueError) as e:
+                raise TokenStoreError(f"{file}: unreadable shard ({e})") from None
+            if arr.shape != (end - start, *self.token_shape) or arr.dtype != np.dtype(m["dtype"]):
+                raise TokenStoreError(
+                    f"{file}: holds {arr.dtype} {arr.shape}, the manifest says "
+                    f"{m['dtype']} {(end - start, *self.token_shape)}"
+                )
+            self._shards.append(arr)
+            self._starts.append(start)
+            expected_rows = end
+        if expected_rows != m["rows"] or len(self._row) != m["rows"]:
+            raise TokenStoreError(
+                f"{path}: {m['rows']} rows in the manifest, {expected_rows} in the shards, "
+                f"{len(self._row)} scene tokens"
+            )
+        self._starts = np.array(self._starts + [expected_rows])
+
+    def __len__(self) -> int:
+        return int(self.manifest["rows"])
+
+    @property
+    def config_hash(self) -> str:
+        return self.manifest["world_model"]["config_hash"]
+
+    def rows(self, tokens: Sequence[str]) -> np.ndarray:
+        try:
+            return np.array([self._row[str(t)] for t in tokens], dtype=np.int64)
+        except KeyError as e:
+            raise KeyError(f"scene {e.args[0]}: not in the token store {self.root}") from None
+
+    def read(self, rows: np.ndarray) -> np.ndarray:
+        """(B, M, d_w) tokens of ``rows`` (in that order), gathered from the memory-mapped shards."""
+        rows = np.asarray(rows, dtype=np.int64)
+        out = np.empty((len(rows), *self.token_shape), dtype=self._shards[0].dtype if self._shards else np.float16)
+        shard = np.searchsorted(self._starts, rows, side="right") - 1
+        for k in np.unique(shard):
+            sel = shard == k
+            out[sel] = self._shards[k][rows[sel] - self._starts[k]]
+        return out
+
+    def verify(self) -> None:
+        """Recompute every shard's sha256; raise naming the first shard that differs."""
+        for shard in self.manifest["shards"]:
+            file = self.root / shard["file"]
+            if sha256_file(file) != shard["sha256"]:
+                raise TokenStoreError(f"{file}: checksum mismatch (the shard is corrupted or was replaced)")
+
+
+def store_size_bytes(scenes: int, tokens: int, width: int, dtype: str = "float16") -> int:
+    return scenes * tokens * width * np.dtype(dtype).itemsize
+
+
+__all__ = ["TokenStore", "TokenStoreError", "TokenStoreWriter", "pool_tokens", "store_size_bytes", "write_token_store"]

@@ -1,0 +1,121 @@
+"""Stage ``tokens``: encode every scene once with the frozen world model into the token store."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+from walt.stages.registry import StageContext, register_stage
+from walt.stages.store import StageEntry, StageStore
+from walt.stages.world_model import ensure_bev, world_model_entry
+
+log = logging.getLogger(__name__)
+SPLITS = ("train", "val", "test")
+
+
+def tokens_entry(store_root: str, cfg: DictConfig) -> StageEntry:
+    t = cfg.tokens
+    key = {"dtype": t.dtype, "pool": t.pool, "shard_rows": int(t.shard_rows)}
+    return StageStore(store_root).entry("tokens", key, {"world_model": world_model_entry(store_root, cfg).hash})
+
+
+def token_store_path(cfg: DictConfig) -> str:
+    """Where this run's tokens are: the embedded world model's store entry, or an external store."""
+    if cfg.world_model.kind == "external":
+        return str(cfg.world_model.store)
+    return str(tokens_entry(cfg.paths.store, cfg).path)
+
+
+def token_store_hash(cfg: DictConfig) -> str | None:
+    if cfg.world_model.kind == "external":
+        return cfg.world_model.get("config_hash")
+    return world_model_entry(cfg.paths.store, cfg).hash
+
+
+def encode_splits(
+    encoder: torch.nn.Module, bev_dir: Path, out: Path, cfg: DictConfig, name: str, config_hash: str
+) -> None:
+    """Encode every split's rasters in scene-index order; resumes after the last complete shard."""
+    from walt.data.token_store import TokenStoreWriter
+    from walt.world_model.bev_cache import BevArrays
+
+    t = cfg.tokens
+    mcfg = encoder.cfg
+    writer = TokenStoreWriter(
+        out,
+        name=name,
+        config_hash=config_hash,
+        token_shape=(mcfg.tokens, mcfg.d_model),
+        grid=(mcfg.grid, mcfg.grid),
+        pool=t.pool,
+        dtype=t.dtype,
+        shard_rows=int(t.shard_rows),
+    )
+    arrays = {split: BevArrays(bev_dir, split) for split in SPLITS if (bev_dir / f"{split}_history.npy").is_file()}
+    total = sum(len(a) for a in arrays.values())
+    bar = tqdm(
+        total=total,
+        initial=writer.rows_done,
+        desc="encoding scenes",
+        unit="scene",
+        disable=not cfg.world_model.get("progress", True),
+    )
+    offset = 0
+    with torch.inference_mode():
+        for split, a in arrays.items():
+            writer.mark_split(split, offset, offset + len(a))
+            start = max(writer.rows_done - offset, 0)
+            for lo in range(start, len(a), int(t.batch_size)):
+                hi = min(lo + int(t.batch_size), len(a))
+                bev = torch.from_numpy(BevArrays.unpack(a.history[lo:hi]))
+                writer.append(a.tokens[lo:hi], encoder(bev).float().numpy())
+                bar.update(hi - lo)
+            offset += len(a)
+    bar.close()
+    writer.close(list(arrays))
+
+
+@register_stage(
+    "tokens",
+    help="encode every scene with the frozen world model into the token store (walt-cache)",
+    order=40,
+    applies=lambda cfg: OmegaConf.select(cfg, "world_model.kind") == "embedded",
+)
+def run_tokens(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
+    from walt.data.token_store import TokenStore
+    from walt.world_model.model import load_encoder
+
+    if cfg.world_model.kind != "embedded":
+        raise ValueError("world_model.kind=external: bring your store with walt.world_model.external")
+    bev_dir = ensure_bev(cfg, ctx)
+    wm = world_model_entry(cfg.paths.store, cfg)
+    if not wm.is_complete():
+        raise FileNotFoundError(f"world model {wm.hash} is not trained yet: run walt-train stage=world_model first")
+    entry = tokens_entry(cfg.paths.store, cfg)
+    if not entry.is_complete():
+        encoder = load_encoder(wm.path / "encoder.pt")
+        with entry.build() as work:
+            encode_splits(encoder, bev_dir, work, cfg, str(cfg.world_model.name), wm.hash)
+    store = TokenStore(entry.path, wm.hash)
+    size = sum((entry.path / s["file"]).stat().st_size for s in store.manifest["shards"])
+    log.info(
+        "token store %s: %d scenes x %s %s (%.1f MB)",
+        entry.path,
+        len(store),
+        store.token_shape,
+        store.manifest["dtype"],
+        size / 1e6,
+    )
+    return {
+        "path": str(entry.path),
+        "hash": entry.hash,
+        "rows": len(store),
+        "token_shape": list(store.token_shape),
+        "bytes": int(size),
+        "world_model": wm.hash,
+    }
