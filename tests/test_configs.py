@@ -36,7 +36,10 @@ def test_primary_config_defaults(tmp_path):
 
 @pytest.mark.parametrize(("group", "option"), OPTIONS, ids=[f"{g}={o}" for g, o in OPTIONS])
 def test_every_option_composes(tmp_path, group, option):
-    pair = {("world", "navsim"): ["data=navsim"]}.get((group, option), [])  # real logs need both
+    pair = {  # options that need a partner or values of the user's
+        ("world", "navsim"): ["data=navsim"],
+        ("world_model", "external"): ["world_model.name=mine", f"world_model.store={tmp_path}/store"],
+    }.get((group, option), [])
     cfg = _compose(tmp_path, [f"{group}={option}", *pair])
     OmegaConf.to_container(cfg, resolve=True)  # every interpolation resolves
 
