@@ -21,6 +21,8 @@ log = logging.getLogger("walt")
 
 def _single_log_output() -> None:
     """Lightning adds its own console handlers; under Hydra's logging they would print every line twice."""
+    import lightning.pytorch  # noqa: F401  (import now, so its handlers exist before they are removed)
+
     for name in ("lightning.pytorch", "lightning.fabric"):
         logger = logging.getLogger(name)
         logger.handlers.clear()

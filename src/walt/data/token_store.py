@@ -28,6 +28,7 @@ from walt.utils.io import atomic_open, atomic_write_json
 FORMAT = "walt-token-store"
 VERSION = 1
 MANIFEST, PROGRESS = "manifest.json", "progress.json"
+SHARD_BYTES = 1 << 30
 
 
 class TokenStoreError(ValueError):
@@ -76,10 +77,15 @@ class TokenStoreWriter:
         grid: Sequence[int] | None = None,
         pool: str | None = None,
         dtype: str = "float16",
-        shard_rows: int = 4096,
+        shard_rows: int | None = None,
     ):
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
+        shape = pool_tokens(np.zeros((1, *token_shape), np.float32), tuple(grid) if grid else None, pool).shape[1:]
+        self.token_shape = tuple(int(v) for v in shape)
+        self.dtype = np.dtype(dtype)
+        if shard_rows is None:  # about 1 GiB per shard: few shards, so most batches are one fancy-indexed copy
+            shard_rows = max(1, SHARD_BYTES // (int(np.prod(self.token_shape)) * self.dtype.itemsize))
         self.meta = {
             "name": name,
             "config_hash": config_hash,
@@ -89,9 +95,6 @@ class TokenStoreWriter:
             "source_tokens": list(token_shape),
             "shard_rows": int(shard_rows),
         }
-        shape = pool_tokens(np.zeros((1, *token_shape), np.float32), tuple(grid) if grid else None, pool).shape[1:]
-        self.token_shape = tuple(int(v) for v in shape)
-        self.dtype = np.dtype(dtype)
         progress = self.root / PROGRESS
         if progress.is_file():
             state = json.loads(progress.read_text())
@@ -265,11 +268,17 @@ class TokenStore:
     def read(self, rows: np.ndarray) -> np.ndarray:
         """(B, M, d_w) tokens of ``rows`` (in that order), gathered from the memory-mapped shards."""
         rows = np.asarray(rows, dtype=np.int64)
-        out = np.empty((len(rows), *self.token_shape), dtype=self._shards[0].dtype if self._shards else np.float16)
         shard = np.searchsorted(self._starts, rows, side="right") - 1
-        for k in np.unique(shard):
-            sel = shard == k
-            out[sel] = self._shards[k][rows[sel] - self._starts[k]]
+        first = int(shard[0]) if len(rows) else 0
+        if len(rows) and (shard == first).all():  # the common case: one fancy-indexed copy
+            return self._shards[first][rows - self._starts[first]]
+        order = np.argsort(shard, kind="stable")
+        sorted_shard = shard[order]
+        cuts = np.flatnonzero(np.diff(sorted_shard)) + 1
+        out = np.empty((len(rows), *self.token_shape), dtype=np.dtype(self.manifest["dtype"]))
+        for group in np.split(order, cuts):
+            k = shard[group[0]]
+            out[group] = self._shards[k][rows[group] - self._starts[k]]
         return out
 
     def verify(self) -> None:

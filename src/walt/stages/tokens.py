@@ -20,7 +20,7 @@ SPLITS = ("train", "val", "test")
 
 def tokens_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     t = cfg.tokens
-    key = {"dtype": t.dtype, "pool": t.pool, "shard_rows": int(t.shard_rows)}
+    key = {"dtype": t.dtype, "pool": t.pool, "shard_rows": t.shard_rows}
     return StageStore(store_root).entry("tokens", key, {"world_model": world_model_entry(store_root, cfg).hash})
 
 
@@ -54,7 +54,7 @@ def encode_splits(
         grid=(mcfg.grid, mcfg.grid),
         pool=t.pool,
         dtype=t.dtype,
-        shard_rows=int(t.shard_rows),
+        shard_rows=t.shard_rows,
     )
     arrays = {split: BevArrays(bev_dir, split) for split in SPLITS if (bev_dir / f"{split}_history.npy").is_file()}
     total = sum(len(a) for a in arrays.values())

@@ -81,7 +81,7 @@ def import_navsim_cache(
     config_hash: str,
     grid: Sequence[int] | None = None,
     pool: str | None = None,
-    shard_rows: int = 4096,
+    shard_rows: int | None = None,
     splits: Sequence[str] = ("all",),
     progress: bool = True,
 ) -> Path:
@@ -132,7 +132,7 @@ def encode_to_store(
     splits: Sequence[str] = ("all",),
     grid: Sequence[int] | None = None,
     pool: str | None = None,
-    shard_rows: int = 4096,
+    shard_rows: int | None = None,
 ) -> Path:
     """Run ``encoder(batch) -> (B, M, d_w)`` over ``batches`` (each with ``batch["token"]``) into a store."""
     writer = None
