@@ -361,3 +361,14 @@ def test_walt_cache_verify(pipeline, tmp_path):
     shard.write_bytes(bytes(data))
     bad = subprocess.run([exe, "verify", str(copy)], capture_output=True, text=True)
     assert bad.returncode != 0 and "tokens-00000.npy: checksum mismatch" in bad.stderr
+
+
+def test_memory_maps_pickle_by_reference(tmp_path):
+    """DDP spawn pickles the DataModule: stores must travel as paths, not as copies of their shards."""
+    tokens, values = _rows(40)
+    write_token_store(tmp_path, [(tokens, values)], ["all"], name="test", config_hash="h1", token_shape=(4, 3))
+    store = TokenStore(tmp_path, "h1")
+    blob = pickle.dumps(store)
+    assert len(blob) < 1000
+    again = pickle.loads(blob)
+    np.testing.assert_array_equal(again.read(np.array([3, 7])), store.read(np.array([3, 7])))

@@ -255,6 +255,12 @@ class TokenStore:
     def __len__(self) -> int:
         return int(self.manifest["rows"])
 
+    def __getstate__(self) -> dict:  # spawned workers reopen the memory maps instead of copying them
+        return {"root": self.root, "expected_hash": self.config_hash}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["root"], state["expected_hash"])
+
     @property
     def config_hash(self) -> str:
         return self.manifest["world_model"]["config_hash"]

@@ -110,7 +110,7 @@ def _train(cfg: DictConfig, bev_dir: Path, work: Path, output_dir: Path) -> dict
     save_encoder(work / "encoder.pt", best.net.encoder)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     result = {
-        "best_val_loss": float(ckpt.best_model_score),
+        "best_val_loss": _best_score(ckpt),
         "final_metrics": metrics,
         "epochs": int(train["epochs"]),
         "train_seconds": round(time.perf_counter() - started, 1),
@@ -120,6 +120,16 @@ def _train(cfg: DictConfig, bev_dir: Path, work: Path, output_dir: Path) -> dict
     }
     atomic_write_json(work / "metrics.json", result)
     return result
+
+
+def _best_score(ckpt) -> float:
+    """The monitored value of the best checkpoint (a spawned DDP run brings back only its path)."""
+    import torch
+
+    if ckpt.best_model_score is not None:
+        return float(ckpt.best_model_score)
+    state = torch.load(ckpt.best_model_path, map_location="cpu", weights_only=False)["callbacks"]
+    return float(next(v["best_model_score"] for k, v in state.items() if k.startswith("ModelCheckpoint")))
 
 
 @register_stage(

@@ -93,6 +93,7 @@ class BevArrays:
 
     def __init__(self, root: str | Path, split: str, tokens: np.ndarray | None = None):
         root = Path(root)
+        self._root, self._split = root, split
         self.history = np.load(root / f"{split}_history.npy", mmap_mode="r")
         path = root / f"{split}_future.npy"
         self.future = np.load(path, mmap_mode="r") if path.is_file() else None
@@ -103,6 +104,12 @@ class BevArrays:
 
     def __len__(self) -> int:
         return len(self.history)
+
+    def __getstate__(self) -> dict:  # spawned workers reopen the memory maps instead of copying them
+        return {"root": self._root, "split": self._split, "tokens": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["root"], state["split"], state["tokens"])
 
     @staticmethod
     def unpack(packed: np.ndarray) -> np.ndarray:
