@@ -6,6 +6,7 @@ defaults:
   - world: embedded
   - world_model: embedded
   - tokens: default
+  - tokenizer: default
   - data: embedded
   - trainer: cpu
   - scale: default
@@ -13,4 +14,5 @@ defaults:
   - optional local: default
 
 stage: all          # a registered stage name, or `all` for the chain of the chosen experiment
+experiment_name: null   # set by experiment=<name>
 seed: 0             # drives Stage 1, Stage 2 and sampling only

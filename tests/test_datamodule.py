@@ -28,6 +28,7 @@ def test_batch_contract(datamodule):
         "history": (8, 4, 3),
         "ego_status": (8, 8),
         "scene_idx": (8,),
+        "log_idx": (8,),
         "behavior": (8,),
         "braking": (8,),
         "curve": (8,),
@@ -38,6 +39,7 @@ def test_batch_contract(datamodule):
         "history": torch.float32,
         "ego_status": torch.float32,
         "scene_idx": torch.int64,
+        "log_idx": torch.int64,
         "behavior": torch.int64,
         "braking": torch.bool,
         "curve": torch.bool,
@@ -48,6 +50,8 @@ def test_batch_contract(datamodule):
     assert isinstance(batch["token"], list) and len(batch["token"]) == 8 and isinstance(batch["token"][0], str)
     assert set(batch["log_name"]) <= set(TRAIN_LOGS)
     assert torch.all(batch["history"][:, -1] == 0)
+    names = [e.name for e in datamodule.datasets["train"].index.logs]
+    assert [names[i] for i in batch["log_idx"]] == batch["log_name"]
     assert set(batch["behavior"].tolist()) <= set(range(-1, 6))
 
 

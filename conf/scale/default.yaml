@@ -8,3 +8,6 @@ world:
 world_model:
   model: {width: 16, d_model: 128, layers: 2, heads: 4}
   train: {epochs: 4, batch_size: 64}
+tokenizer:
+  model: {hidden: 128, depth: 2, heads: 4}
+  train: {epochs: 30, batch_size: 128}

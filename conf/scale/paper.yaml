@@ -10,3 +10,7 @@ world_model:
   grid: {size: 128, resolution: 0.5, x_min: -16.0}
   model: {raster: 128, grid: 8, width: 64, d_model: 256, layers: 4, heads: 8}
   train: {epochs: 30, batch_size: 256}
+tokenizer:
+  model: {hidden: 256, depth: 4, heads: 8}
+  jepa: {predictor: {hidden: 256, depth: 4, heads: 8}}
+  train: {epochs: 100, batch_size: 512}

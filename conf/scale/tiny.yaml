@@ -13,3 +13,8 @@ world_model:
   train: {epochs: 2, batch_size: 16}
 tokens:
   batch_size: 64
+tokenizer:
+  model: {hidden: 32, depth: 1, heads: 2}
+  align: {hidden: 32}
+  jepa: {slices: 64, predictor: {hidden: 32, depth: 1, heads: 2}}
+  train: {epochs: 3, batch_size: 16}

@@ -47,6 +47,7 @@ class SceneDataset(Dataset):
             "token": a["token"][rows].tolist(),
             "log_name": self._log_names[rows].tolist(),
             "scene_idx": torch.from_numpy(rows.copy()),
+            "log_idx": torch.from_numpy(a["log"][rows].astype(np.int64)),  # for same-log exclusions
         }
         for key, dtype in TENSOR_FIELDS.items():
             batch[key] = torch.from_numpy(a[key][rows]).to(dtype)

@@ -1,0 +1,31 @@
+# Stage 1: the dual-branch trajectory tokenizer (walt.models.tokenizer) and its objective.
+# (paper) marks the WALT paper's values, (LeWM) LeWorldModel's, the rest are ours.
+objective: null             # ae | walt | jepa, set by the experiment (raw and blind have no Stage 1)
+model:
+  num_poses: 8              # P (paper)
+  num_tokens: 2             # K, q = P / K = 4 (paper)
+  sem_channels: 24          # (paper)
+  rec_channels: 8           # (paper)
+  hidden: 128
+  depth: 2
+  heads: 4
+  p_sem: 0.5                # probability of masking the whole z_sem before decoding (paper)
+lambda_rec: 1.0
+lambda_align: 0.0           # 0.1 for walt (paper)
+align:
+  hidden: 256               # projector g: z_sem -> d_w
+  init_temperature: 0.07    # alpha = exp(s), s from ln(1/0.07) (CLIP)
+  max_scale: 100.0          # s clamped to [0, ln 100] after each step (CLIP)
+jepa:
+  lambda_pred: 1.0          # (LeWM)
+  lambda_sigreg: 5.0e-4     # (paper)
+  sigreg_reference_batch: 128   # the batch size lambda_sigreg refers to (LeWM's)
+  slices: 1024              # (LeWM)
+  knots: 17                 # (LeWM)
+  t_max: 3.0                # (LeWM)
+  predictor: {hidden: 128, depth: 2, heads: 4}
+train:
+  epochs: 30
+  batch_size: 128           # global
+  lr: 1.0e-4                # constant (paper)
+  weight_decay: 0.01        # AdamW

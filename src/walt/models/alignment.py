@@ -1,0 +1,114 @@
+"""L_WALT: a CLIP-style loss that aligns trajectory semantics with a frozen world model's tokens.
+
+For student sample i (K projected semantic tokens) and teacher sample j (M world-model tokens),
+the paper's score is the mean of all K*M token-pair cosines. That mean equals ``u_i . h_j`` with
+``u_i`` the mean of sample i's *normalised* student tokens and ``h_j`` the mean of sample j's
+normalised teacher tokens (the means are not normalised again), so S costs O(N^2 d), not
+O(N^2 K M d). The symmetric cross-entropy is written for the global batch under DDP as
+open_clip's local loss with gathered features: each rank scores its own rows against every
+rank's columns, students gathered with gradients, teachers without, labels offset by rank.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from walt.models.distributed import all_gather_grad, all_gather_no_grad, world
+
+
+def normalized_mean(tokens: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """(N, T, d) -> (N, d): the mean of the L2-normalised tokens, in float32 at least (float64 stays)."""
+    dtype = torch.promote_types(tokens.dtype, torch.float32)
+    return F.normalize(tokens.to(dtype), dim=-1, eps=eps).mean(dim=1)
+
+
+def token_pair_similarity(student: torch.Tensor, teacher: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """S (N, N'): the mean over all K x M token pairs of the cosine between student (N, K, d) and teacher (N', M, d)."""
+    return normalized_mean(student, eps) @ normalized_mean(teacher, eps).T
+
+
+class WALTAlignment(nn.Module):
+    """The projector g (z_sem -> d_w) and the learnable logit scale alpha = exp(s)."""
+
+    def __init__(
+        self,
+        sem_channels: int,
+        teacher_channels: int,
+        hidden: int = 256,
+        init_temperature: float = 0.07,
+        max_scale: float = 100.0,
+        eps: float = 1e-6,
+    ):
+        super().__init__()
+        self.projector = nn.Sequential(nn.Linear(sem_channels, hidden), nn.GELU(), nn.Linear(hidden, teacher_channels))
+        self.logit_scale = nn.Parameter(torch.tensor(math.log(1.0 / init_temperature)))
+        self.max_log_scale = math.log(max_scale)
+        self.eps = eps
+
+    @torch.no_grad()
+    def clamp_(self) -> None:
+        """Keep s in [0, ln max_scale] (call after every optimiser step)."""
+        self.logit_scale.clamp_(0.0, self.max_log_scale)
+
+    def student(self, z_sem: torch.Tensor) -> torch.Tensor:
+        """(b, K, C_sem) -> (b, d_w) normalised-mean projected student."""
+        return normalized_mean(self.projector(z_sem), self.eps)
+
+    def teacher(self, wm_tokens: torch.Tensor) -> torch.Tensor:
+        """(b, M, d_w) frozen world-model tokens -> (b, d_w) normalised mean (no gradient)."""
+        return normalized_mean(wm_tokens.detach(), self.eps)
+
+    def forward(self, z_sem: torch.Tensor, wm_tokens: torch.Tensor) -> dict[str, torch.Tensor]:
+        """L_WALT over the global batch for this rank's (b, K, C_sem) students and (b, M, d_w) teachers.
+
+        Returns ``loss`` (half the sum of both directions), ``student_to_teacher``, ``teacher_to_student``,
+        and the gathered ``u_all``, ``h_all`` (for retrieval metrics).
+        """
+        u = self.student(z_sem)  # (b, d)
+        h = self.teacher(wm_tokens)  # (b, d)
+        return contrastive_loss(u, h, self.logit_scale.exp())
+
+
+def contrastive_loss(u: torch.Tensor, h: torch.Tensor, scale: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Symmetric CE for this rank's students ``u`` (b, d) and teachers ``h`` (b, d) over the global batch."""
+    size, rank = world()
+    u_all = all_gather_grad(u)  # (W b, d), gradients reach every rank's students
+    h_all = all_gather_no_grad(h)  # (W b, d), frozen teachers
+    labels = torch.arange(u.shape[0], device=u.device) + rank * u.shape[0]
+    s2t = F.cross_entropy(scale * u @ h_all.T, labels)  # each student against every teacher
+    t2s = F.cross_entropy(scale * h @ u_all.T, labels)  # each teacher against every student
+    return {
+        "loss": 0.5 * (s2t + t2s),
+        "student_to_teacher": s2t,
+        "teacher_to_student": t2s,
+        "u_all": u_all.detach(),
+        "h_all": h_all,
+    }
+
+
+@torch.no_grad()
+def retrieval_accuracy(
+    u_all: torch.Tensor, h_all: torch.Tensor, groups: torch.Tensor | None = None, ks: tuple[int, ...] = (1, 5)
+) -> dict[str, float]:
+    """Trajectory -> scene retrieval over a batch: is sample i's own scene among its top-k teachers?
+
+    With ``groups`` (e.g. log ids), other scenes of the same group are left out of the candidates,
+    since neighbouring scenes of one log look alike.
+    """
+    scores = u_all.float() @ h_all.float().T  # (N, N)
+    n = scores.shape[0]
+    out = {}
+    for name, s in (("", scores), ("_other_logs", None)):
+        if name and groups is None:
+            continue
+        if name:
+            same = groups[:, None] == groups[None, :]
+            s = scores.masked_fill(same & ~torch.eye(n, dtype=torch.bool, device=scores.device), float("-inf"))
+        rank = (s > s.diagonal()[:, None]).sum(dim=1)  # how many candidates beat the true scene
+        for k in ks:
+            out[f"top{k}{name}"] = float((rank < k).float().mean())
+    return out

@@ -1,0 +1,277 @@
+"""Stage 1: tokenizer, L_WALT (fast S, DDP exactness), JEPA windows, SIGReg, masking, reconstruction."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from walt.models.alignment import WALTAlignment, retrieval_accuracy, token_pair_similarity
+from walt.models.jepa import gaussian_expectation, random_directions, sigreg, sigreg_global, windows
+from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer, load_tokenizer
+from walt.tasks.tokenizer import JEPATrajPretraining, TokenizerPretraining, trajectory_errors
+
+# ---------------------------------------------------------------------------------------------- L_WALT
+
+
+def test_fast_similarity_equals_the_mean_over_token_pairs():
+    g = torch.Generator().manual_seed(0)
+    student = torch.randn(5, 2, 16, generator=g, dtype=torch.float64)
+    teacher = torch.randn(7, 64, 16, generator=g, dtype=torch.float64)
+    u = student / student.norm(dim=-1, keepdim=True)
+    h = teacher / teacher.norm(dim=-1, keepdim=True)
+    naive = torch.einsum("ikd,jld->ij", u, h) / (2 * 64)
+    fast = token_pair_similarity(student.double(), teacher.double())
+    # the fast path works in float32, as training does
+    torch.testing.assert_close(fast.double(), naive, rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        token_pair_similarity(student, teacher).double(),
+        torch.einsum("ikd,jld->ij", u.float(), h.float()).double() / 128,
+        atol=1e-6,
+        rtol=0,
+    )
+
+
+def test_alpha_is_clamped_and_retrieval_excludes_same_log_neighbours():
+    align = WALTAlignment(4, 8)
+    assert align.logit_scale.exp().item() == pytest.approx(1 / 0.07)
+    with torch.no_grad():
+        align.logit_scale.fill_(9.0)
+    align.clamp_()
+    assert align.logit_scale.item() == pytest.approx(math.log(100.0))
+    u = torch.tensor([[1.0, 0, 0, 0], [1.0, 0.05, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])  # trajectory 1 ~ trajectory 0
+    h = torch.tensor([[1.0, 0, 0, 0], [0.9, 0.1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    acc = retrieval_accuracy(u, h, groups=torch.tensor([0, 0, 1, 2]), ks=(1,))
+    assert acc["top1"] == pytest.approx(0.75)  # trajectory 1 retrieves scene 0 first
+    assert acc["top1_other_logs"] == pytest.approx(1.0)  # scene 0 is a same-log neighbour: not a candidate
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _inputs():
+    g = torch.Generator().manual_seed(1)
+    return {
+        "z": torch.randn(8, 2, 6, generator=g, dtype=torch.float64),
+        "teacher": torch.randn(8, 5, 10, generator=g, dtype=torch.float64),
+        "x": torch.randn(12, 5, generator=g, dtype=torch.float64),
+    }
+
+
+def _models():
+    torch.manual_seed(0)
+    align = WALTAlignment(6, 10, hidden=8).double()
+    lin = torch.nn.Linear(5, 4, bias=False).double()
+    return align, lin
+
+
+def _losses(align, lin, data, rows, dirs, distributed):
+    out = align(data["z"][rows["walt"]], data["teacher"][rows["walt"]])
+    z = lin(data["x"][rows["sig"]])
+    sig = sigreg_global(z, dirs) if distributed else sigreg(z, dirs)
+    return {"s2t": out["student_to_teacher"], "t2s": out["teacher_to_student"], "walt": out["loss"], "sigreg": sig}
+
+
+def _grads(losses, align, lin, name):
+    params = list(align.parameters()) + list(lin.parameters())
+    return torch.autograd.grad(losses[name], params, allow_unused=True, retain_graph=True)
+
+
+def _ddp_worker(rank, world, port, out_dir):
+    import torch.distributed as dist
+
+    os.environ["MASTER_ADDR"], os.environ["MASTER_PORT"] = "127.0.0.1", str(port)
+    dist.init_process_group("gloo", rank=rank, world_size=world)
+    data, (align, lin) = _inputs(), _models()
+    dirs = random_directions(4, 16, torch.Generator().manual_seed(5)).double()
+    rows = {"walt": slice(rank * 4, rank * 4 + 4), "sig": slice(rank * 6, rank * 6 + 6)}
+    losses = _losses(align, lin, data, rows, dirs, distributed=True)
+    result = {}
+    for name in losses:
+        grads = []
+        for g in _grads(losses, align, lin, name):
+            g = torch.zeros(1, dtype=torch.float64) if g is None else g.clone()
+            dist.all_reduce(g)
+            grads.append(g / world)  # what DDP does with parameter gradients
+        result[name] = grads
+    if rank == 0:
+        torch.save(result, Path(out_dir) / "ddp.pt")
+    dist.destroy_process_group()
+
+
+@pytest.mark.slow
+def test_ddp_gradients_equal_the_single_process_gradients(tmp_path):
+    mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
+    ddp = torch.load(tmp_path / "ddp.pt", weights_only=True)
+    data, (align, lin) = _inputs(), _models()
+    dirs = random_directions(4, 16, torch.Generator().manual_seed(5)).double()
+    losses = _losses(align, lin, data, {"walt": slice(None), "sig": slice(None)}, dirs, distributed=False)
+    for name in ("s2t", "t2s", "walt", "sigreg"):
+        for got, want in zip(ddp[name], _grads(losses, align, lin, name), strict=True):
+            want = torch.zeros(1, dtype=torch.float64) if want is None else want
+            torch.testing.assert_close(got.reshape(want.shape), want, rtol=1e-10, atol=1e-12)
+    assert any(g.abs().sum() > 0 for g in ddp["walt"]) and any(g.abs().sum() > 0 for g in ddp["sigreg"])
+
+
+# ---------------------------------------------------------------------------------------------- SIGReg
+
+
+def test_sigreg_known_values():
+    dirs = random_directions(16, 256, torch.Generator().manual_seed(0)).double()
+    torch.manual_seed(1)
+    gauss = torch.tensor([float(sigreg(torch.randn(256, 16, dtype=torch.float64), dirs)) for _ in range(300)])
+    assert gaussian_expectation() == pytest.approx(1.0525, abs=1e-3)  # sum_j w_j (1 - exp(-t_j^2)), 17 knots
+    assert float(gauss.mean()) == pytest.approx(gaussian_expectation(), rel=0.04)
+    z = torch.randn(256, 16, dtype=torch.float64)
+    assert float(sigreg(0.01 * z, dirs)) > 50 * gaussian_expectation()  # collapsed
+    assert float(sigreg(z + 2.0, dirs)) > 50 * gaussian_expectation()  # shifted
+    perm = torch.randperm(256)
+    torch.testing.assert_close(sigreg(z[perm], dirs), sigreg(z, dirs), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(sigreg_global(z, dirs), sigreg(z, dirs), rtol=1e-12, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------- JEPA windows
+
+
+def test_windows_of_a_straight_constant_speed_drive():
+    v = 8.0
+    t = 0.5 * np.arange(-3, 11)  # -1.5 ... 5.0 s
+    poses = torch.tensor(np.stack([v * t, np.zeros_like(t), np.zeros_like(t)], -1), dtype=torch.float32)
+    poses = poses[None].repeat(6, 1, 1)
+    got = windows(poses, torch.arange(6))
+    want = torch.tensor([[v * 0.5 * (k + 1), 0.0, 0.0] for k in range(8)])
+    for w in got:
+        torch.testing.assert_close(w, want, rtol=0, atol=1e-5)
+
+
+def test_windows_are_in_the_anchors_frame():
+    # a left turn at constant speed on a circle: every window is the same arc seen from its anchor
+    r, v = 20.0, 5.0
+    phi = v * 0.5 * np.arange(14) / r
+    poses = torch.tensor(np.stack([r * np.sin(phi), r * (1 - np.cos(phi)), phi], -1), dtype=torch.float64)[None]
+    w0, w3 = windows(poses, torch.tensor([0])), windows(poses, torch.tensor([3]))
+    torch.testing.assert_close(w0, w3, rtol=0, atol=1e-9)
+
+
+def test_jepa_offsets_and_anchors_stay_in_range():
+    task = JEPATrajPretraining(
+        model={"hidden": 16, "depth": 1, "heads": 2},
+        jepa={
+            "lambda_pred": 1.0,
+            "lambda_sigreg": 5e-4,
+            "sigreg_reference_batch": 128,
+            "slices": 8,
+            "knots": 17,
+            "t_max": 3.0,
+            "predictor": {"hidden": 16, "depth": 1, "heads": 2},
+        },
+        global_batch=256,
+    )
+    assert task.sigreg_weight == pytest.approx(5e-4 * 128 / 256)
+    batch = {"scene_idx": torch.arange(2000), "history": torch.zeros(2000, 4, 3), "future": torch.zeros(2000, 10, 3)}
+    early, late, offset = task.jepa_windows(batch)
+    assert early.shape == late.shape == (2000, 8, 3)
+    assert set(offset.tolist()) == {1, 2, 3, 4, 5}
+
+
+# ---------------------------------------------------------------------------------------------- tokenizer
+
+
+def _smooth_trajectories(n, seed=0):
+    rng = np.random.default_rng(seed)
+    t = 0.5 * np.arange(1, 9)
+    v, a, k = rng.uniform(0, 15, n), rng.uniform(-2, 2, n), rng.uniform(-0.05, 0.05, n)
+    s = np.clip(v[:, None] * t + 0.5 * a[:, None] * t**2, 0, None)
+    h = k[:, None] * s
+    x = np.where(np.abs(k[:, None]) > 1e-6, np.sin(h) / np.where(k == 0, 1, k)[:, None], s)
+    y = np.where(np.abs(k[:, None]) > 1e-6, (1 - np.cos(h)) / np.where(k == 0, 1, k)[:, None], 0 * s)
+    return torch.tensor(np.stack([x, y, h], -1), dtype=torch.float32)
+
+
+def test_semantic_masking_only_before_decoding():
+    task = TokenizerPretraining(model={"hidden": 16, "depth": 1, "heads": 2, "p_sem": 0.5}, seed=3)
+    mask = task.mask_random.bernoulli(0.5, 0, torch.arange(20000))
+    assert abs(float(mask.double().mean()) - 0.5) < 0.02
+    tok = task.tokenizer
+    traj = _smooth_trajectories(6)
+    everything = torch.ones(6, dtype=torch.bool)
+    out = tok(traj, everything)
+    z_sem, z_rec = tok.encode(traj)
+    torch.testing.assert_close(out["z_sem"], z_sem)  # alignment and JEPA see the unmasked z_sem
+    torch.testing.assert_close(out["z_a"], torch.cat([z_sem, z_rec], -1))
+    torch.testing.assert_close(out["recon_n"], tok.decode_normalized(torch.cat([0 * z_sem, z_rec], -1)))
+    torch.testing.assert_close(tok(traj)["recon_n"], tok.decode_normalized(torch.cat([z_sem, z_rec], -1)))
+
+
+def test_a_short_training_reconstructs():
+    torch.manual_seed(0)
+    train = _smooth_trajectories(512)
+    tok = TrajectoryTokenizer(TokenizerConfig(hidden=32, depth=1, heads=2))
+    tok.set_normalization(train)
+    with torch.no_grad():
+        before = float(trajectory_errors(tok.decode(tok(train)["z_a"]), train)["ade"])
+    opt = torch.optim.AdamW(tok.parameters(), lr=2e-3)
+    for _ in range(300):
+        batch = train[torch.randint(0, 512, (64,))]
+        loss = (tok(batch)["recon_n"] - tok.normalize(batch)).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        errors = trajectory_errors(tok.decode(tok(train)["z_a"]), train)
+    assert before > 3.0 and float(errors["ade"]) < 1.5, (before, errors)  # reaches about 0.85 m
+
+
+# ---------------------------------------------------------------------------------------------- the stage
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", ["walt", "jepa"])
+def test_stage_1_from_the_command_line(experiment, tmp_path_factory):
+    root = tmp_path_factory.getbasetemp() / "stage1"
+    root.mkdir(exist_ok=True)
+    exe = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
+    out = subprocess.run(
+        [
+            exe,
+            f"experiment={experiment}",
+            "stage=all",
+            "scale=tiny",
+            "world.progress=false",
+            "world_model.progress=false",
+            "data.progress=false",
+            "trainer.enable_progress_bar=false",
+        ],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    (entry,) = [
+        p
+        for p in (root / "walt-outputs" / "store" / "tokenizer").iterdir()
+        if p.is_dir() and json.loads((p / "metrics.json").read_text())["objective"] == experiment
+    ]
+    metrics = json.loads((entry / "metrics.json").read_text())["metrics"]
+    tok = load_tokenizer(entry / "tokenizer.pt")
+    assert tok.cfg.num_tokens == 2 and tok.cfg.sem_channels == 24 and float(tok.std.min()) > 0
+    assert metrics["val/ade"] > 0 and "val/heading_deg" in metrics
+    if experiment == "walt":
+        assert 1.0 <= metrics["val/alpha"] <= 100.0 and 0 <= metrics["val/retrieval_top1"] <= 1
+    else:
+        assert metrics["train/sigreg"] > 0 and metrics["train/jepa_pred"] > 0
