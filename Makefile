@@ -34,10 +34,10 @@ format: install  ## ruff format + autofix
 	$(BIN)/ruff format src tests experiments
 	$(BIN)/ruff check --fix src tests experiments
 
-run: install  ## the main job on the embedded default (completed once the training stages land)
-	@echo "make run: the training stages are not part of walt yet, so there is no main job to run."
-	@echo "What runs today: the embedded world and its data summary:"
-	@echo "  $(BIN)/walt-synth && $(BIN)/walt-train stage=data"
+run: install  ## the main job on the embedded default (completed once Stage 2 and the evaluation land)
+	@echo "make run: Stage 2 and the evaluation are not part of walt yet, so there is no main job to run."
+	@echo "What runs today is the chain up to Stage 1 (world, world model, tokens, tokenizer):"
+	@echo "  $(BIN)/walt-train experiment=walt"
 	@exit 2
 
 clean:  ## remove the venv and caches (not walt-outputs/)
