@@ -239,34 +239,33 @@ def test_a_short_training_reconstructs():
 # ---------------------------------------------------------------------------------------------- the stage
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("experiment", ["walt", "jepa"])
-def test_stage_1_from_the_command_line(experiment, tmp_path_factory):
-    root = tmp_path_factory.getbasetemp() / "stage1"
-    root.mkdir(exist_ok=True)
+def _walt_train(root: Path, *args: str) -> None:
     exe = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
-    out = subprocess.run(
-        [
-            exe,
-            f"experiment={experiment}",
-            "stage=all",
-            "scale=tiny",
-            "world.progress=false",
-            "world_model.progress=false",
-            "data.progress=false",
-            "trainer.enable_progress_bar=false",
-        ],
-        cwd=root,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    quiet = ["world.progress=false", "world_model.progress=false", "data.progress=false"]
+    cmd = [exe, *args, "stage=all", "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
+    out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
+
+
+def _tokenizer_entry(root: Path, objective: str) -> Path:
     (entry,) = [
         p
         for p in (root / "walt-outputs" / "store" / "tokenizer").iterdir()
-        if p.is_dir() and json.loads((p / "metrics.json").read_text())["objective"] == experiment
+        if p.is_dir()
+        and not p.name.endswith(".partial")
+        and json.loads((p / "metrics.json").read_text())["objective"] == objective
     ]
+    return entry
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", ["walt", "jepa"])
+def test_stage_1_from_the_command_line(experiment, tmp_path_factory):
+    """walt in one process, jepa in two spawned DDP processes (gloo)."""
+    root = tmp_path_factory.getbasetemp() / "stage1"
+    root.mkdir(exist_ok=True)
+    _walt_train(root, f"experiment={experiment}", *(["trainer=ddp_cpu"] if experiment == "jepa" else []))
+    entry = _tokenizer_entry(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())["metrics"]
     tok = load_tokenizer(entry / "tokenizer.pt")
     assert tok.cfg.num_tokens == 2 and tok.cfg.sem_channels == 24 and float(tok.std.min()) > 0
@@ -275,3 +274,22 @@ def test_stage_1_from_the_command_line(experiment, tmp_path_factory):
         assert 1.0 <= metrics["val/alpha"] <= 100.0 and 0 <= metrics["val/retrieval_top1"] <= 1
     else:
         assert metrics["train/sigreg"] > 0 and metrics["train/jepa_pred"] > 0
+
+
+@pytest.mark.slow
+def test_stage_1_resumes_a_build_interrupted_after_its_last_epoch(tmp_path_factory):
+    """The checkpoint of the last epoch is there but nothing after it: the rerun validates it again."""
+    root = tmp_path_factory.getbasetemp() / "stage1"
+    root.mkdir(exist_ok=True)
+    _walt_train(root, "experiment=walt")
+    entry = _tokenizer_entry(root, "walt")
+    before = json.loads((entry / "metrics.json").read_text())["metrics"]
+    partial = entry.with_name(entry.name + ".partial")
+    entry.rename(partial)
+    for name in ("metrics.json", "tokenizer.pt", "stage.json"):
+        (partial / name).unlink()
+    _walt_train(root, "experiment=walt")
+    after = json.loads((entry / "metrics.json").read_text())["metrics"]
+    assert (entry / "tokenizer.pt").is_file() and not partial.exists()
+    for key in ("val/ade", "val/fde", "val/rec", "val/retrieval_top1"):
+        assert after[key] == pytest.approx(before[key], rel=1e-6), key

@@ -74,6 +74,7 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
     if not needs_tokens:
         overrides |= {"token_store": None, "token_store_hash": None}
     datamodule = instantiate(cfg.data, **overrides)
+    datamodule.setup()  # here, so the main process knows the splits (spawned DDP ranks get a copy)
     common = {
         "model": _plain(t.model),
         "lambda_rec": t.lambda_rec,
@@ -86,7 +87,6 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
     else:
         teacher = None
         if needs_tokens:
-            datamodule.setup()
             teacher = int(datamodule.token_source.token_shape[-1])
         task = TokenizerPretraining(
             lambda_align=t.lambda_align if needs_tokens else 0.0,
@@ -110,6 +110,8 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
     seconds = time.perf_counter() - started
     final = type(task).load_from_checkpoint(last, map_location="cpu")  # the last epoch (constant lr, no selection)
     save_tokenizer(work / "tokenizer.pt", final.tokenizer, {"objective": t.objective})
+    if "val/ade" not in trainer.callback_metrics:  # resumed after the last epoch: nothing ran, so validate it
+        trainer.validate(task, datamodule, ckpt_path=str(last))
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     result = {
         "objective": t.objective,
