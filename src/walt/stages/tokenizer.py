@@ -57,6 +57,32 @@ def tokenizer_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     return StageStore(store_root).entry("tokenizer", key, inputs)
 
 
+def build_task(cfg: DictConfig, teacher_channels: int | None = None):
+    """The Stage 1 LightningModule of ``cfg.tokenizer`` (walt needs the world model's token width)."""
+    from walt.tasks.tokenizer import JEPATrajPretraining, TokenizerPretraining
+
+    t = cfg.tokenizer
+    train = _plain(t.train)
+    common = {
+        "model": _plain(t.model),
+        "lambda_rec": t.lambda_rec,
+        "lr": train["lr"],
+        "weight_decay": train["weight_decay"],
+        "seed": int(cfg.seed),
+    }
+    if t.objective == "jepa":
+        return JEPATrajPretraining(jepa=_plain(t.jepa), global_batch=train["batch_size"], **common)
+    align = t.objective == "walt"
+    if align and teacher_channels is None:
+        raise ValueError("walt's L_WALT needs the world model's token width (teacher_channels)")
+    return TokenizerPretraining(
+        lambda_align=t.lambda_align if align else 0.0,
+        align=_plain(t.align),
+        teacher_channels=teacher_channels if align else None,
+        **common,
+    )
+
+
 def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
     import lightning as L
     from lightning.pytorch.callbacks import ModelCheckpoint
@@ -64,7 +90,6 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
 
     from walt.models.tokenizer import save_tokenizer
     from walt.tasks.callbacks import DestroyProcessGroupAtExit
-    from walt.tasks.tokenizer import JEPATrajPretraining, TokenizerPretraining
 
     t = cfg.tokenizer
     train = _plain(t.train)
@@ -75,25 +100,8 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
         overrides |= {"token_store": None, "token_store_hash": None}
     datamodule = instantiate(cfg.data, **overrides)
     datamodule.setup()  # here, so the main process knows the splits (spawned DDP ranks get a copy)
-    common = {
-        "model": _plain(t.model),
-        "lambda_rec": t.lambda_rec,
-        "lr": train["lr"],
-        "weight_decay": train["weight_decay"],
-        "seed": int(cfg.seed),
-    }
-    if t.objective == "jepa":
-        task = JEPATrajPretraining(jepa=_plain(t.jepa), global_batch=train["batch_size"], **common)
-    else:
-        teacher = None
-        if needs_tokens:
-            teacher = int(datamodule.token_source.token_shape[-1])
-        task = TokenizerPretraining(
-            lambda_align=t.lambda_align if needs_tokens else 0.0,
-            align=_plain(t.align),
-            teacher_channels=teacher,
-            **common,
-        )
+    teacher = int(datamodule.token_source.token_shape[-1]) if needs_tokens else None
+    task = build_task(cfg, teacher)
     ckpt = ModelCheckpoint(dirpath=work / "checkpoints", save_last=True, save_top_k=0)
     trainer = instantiate(
         cfg.trainer,
