@@ -7,6 +7,7 @@ defaults:
   - world_model: embedded
   - tokens: default
   - tokenizer: default
+  - planner: default
   - data: embedded
   - trainer: cpu
   - scale: default

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -49,3 +52,12 @@ def write_toy_logs(root: Path, split: str, names: list[str], n_frames: int = 40,
         write_log(path, toy_drive_frames(n_frames, name, seed=seed + k))
         out.append(path)
     return out
+
+
+def walt_train(root: Path, *args: str, timeout: int = 600) -> None:
+    """Run ``walt-train <args> stage=all scale=tiny`` quietly in ``root`` (its store is ``root/walt-outputs``)."""
+    exe = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
+    quiet = ["world.progress=false", "world_model.progress=false", "data.progress=false"]
+    cmd = [exe, *args, "stage=all", "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
+    out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stderr[-3000:]

@@ -5,9 +5,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +16,8 @@ from walt.models.alignment import WALTAlignment, retrieval_accuracy, token_pair_
 from walt.models.jepa import gaussian_expectation, random_directions, sigreg, sigreg_global, windows
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer, load_tokenizer
 from walt.tasks.tokenizer import JEPATrajPretraining, TokenizerPretraining, trajectory_errors
+
+from helpers import walt_train
 
 # ---------------------------------------------------------------------------------------------- L_WALT
 
@@ -239,14 +238,6 @@ def test_a_short_training_reconstructs():
 # ---------------------------------------------------------------------------------------------- the stage
 
 
-def _walt_train(root: Path, *args: str) -> None:
-    exe = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
-    quiet = ["world.progress=false", "world_model.progress=false", "data.progress=false"]
-    cmd = [exe, *args, "stage=all", "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
-    out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-
-
 def _tokenizer_entry(root: Path, objective: str) -> Path:
     (entry,) = [
         p
@@ -264,7 +255,7 @@ def test_stage_1_from_the_command_line(experiment, tmp_path_factory):
     """walt in one process, jepa in two spawned DDP processes (gloo)."""
     root = tmp_path_factory.getbasetemp() / "stage1"
     root.mkdir(exist_ok=True)
-    _walt_train(root, f"experiment={experiment}", *(["trainer=ddp_cpu"] if experiment == "jepa" else []))
+    walt_train(root, f"experiment={experiment}", *(["trainer=ddp_cpu"] if experiment == "jepa" else []))
     entry = _tokenizer_entry(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())["metrics"]
     tok = load_tokenizer(entry / "tokenizer.pt")
@@ -281,14 +272,14 @@ def test_stage_1_resumes_a_build_interrupted_after_its_last_epoch(tmp_path_facto
     """The checkpoint of the last epoch is there but nothing after it: the rerun validates it again."""
     root = tmp_path_factory.getbasetemp() / "stage1"
     root.mkdir(exist_ok=True)
-    _walt_train(root, "experiment=walt")
+    walt_train(root, "experiment=walt")
     entry = _tokenizer_entry(root, "walt")
     before = json.loads((entry / "metrics.json").read_text())["metrics"]
     partial = entry.with_name(entry.name + ".partial")
     entry.rename(partial)
     for name in ("metrics.json", "tokenizer.pt", "stage.json"):
         (partial / name).unlink()
-    _walt_train(root, "experiment=walt")
+    walt_train(root, "experiment=walt")
     after = json.loads((entry / "metrics.json").read_text())["metrics"]
     assert (entry / "tokenizer.pt").is_file() and not partial.exists()
     for key in ("val/ade", "val/fde", "val/rec", "val/retrieval_top1"):

@@ -4,3 +4,5 @@ experiment_name: ae
 tokenizer:
   objective: ae
   lambda_align: 0.0
+planner:
+  target: latent

@@ -4,3 +4,5 @@ experiment_name: walt
 tokenizer:
   objective: walt
   lambda_align: 0.1
+planner:
+  target: latent

@@ -11,3 +11,6 @@ world_model:
 tokenizer:
   model: {hidden: 128, depth: 2, heads: 4}
   train: {epochs: 30, batch_size: 128}
+planner:
+  model: {hidden: 128, heads: 4, dual_blocks: 2, single_blocks: 2, cond_pool: [4, 4]}
+  train: {epochs: 20, batch_size: 64}

@@ -14,3 +14,7 @@ tokenizer:
   model: {hidden: 256, depth: 4, heads: 8}
   jepa: {predictor: {hidden: 256, depth: 4, heads: 8}}
   train: {epochs: 100, batch_size: 512}
+planner:   # Epona's TrajDiT: 1 dual + 1 single block, hidden 1024, 8 heads; every world-model token
+  model: {hidden: 1024, heads: 8, dual_blocks: 1, single_blocks: 1, cond_pool: null}
+  repa: {hidden: 2048}
+  train: {epochs: 20, batch_size: 256, lr: 1.0e-4, warmup_steps: 1000}

@@ -18,3 +18,7 @@ tokenizer:
   align: {hidden: 32}
   jepa: {slices: 64, predictor: {hidden: 32, depth: 1, heads: 2}}
   train: {epochs: 3, batch_size: 16}
+planner:
+  model: {hidden: 32, heads: 2, dual_blocks: 1, single_blocks: 1}
+  repa: {hidden: 32}
+  train: {epochs: 2, batch_size: 16, eval_batch_size: 64, warmup_steps: 5, val_every: 1}

@@ -41,6 +41,8 @@ class WaltDataModule(L.LightningDataModule):
         token_store: a token-store directory to read ``wm_tokens`` from (instead of ``token_source``).
         token_store_hash: the world-model config hash the store must have been built with (``None``:
             not checked, a warning names the store's hash).
+        shuffle_tokens: the ``blind`` control: every scene gets the tokens of another scene of its
+            split (a fixed derangement keyed by ``seed`` and the split).
     """
 
     def __init__(
@@ -62,6 +64,7 @@ class WaltDataModule(L.LightningDataModule):
         token_source: TokenSource | None = None,
         token_store: str | None = None,
         token_store_hash: str | None = None,
+        shuffle_tokens: bool = False,
         progress: bool = True,
     ):
         super().__init__()
@@ -94,6 +97,7 @@ class WaltDataModule(L.LightningDataModule):
         self.token_source = token_source
         self.token_store = token_store
         self.token_store_hash = token_store_hash
+        self.shuffle_tokens = bool(shuffle_tokens)
         self.progress = progress
         self.splits: dict[str, Split] = {}
         self.datasets: dict[str, SceneDataset] = {}
@@ -130,7 +134,10 @@ class WaltDataModule(L.LightningDataModule):
                     self.token_store,
                     self.token_source.config_hash,
                 )
-        self.datasets = {name: SceneDataset(s.index, name, self.token_source) for name, s in self.splits.items()}
+        shuffle_seed = self.seed if self.shuffle_tokens else None
+        self.datasets = {
+            name: SceneDataset(s.index, name, self.token_source, shuffle_seed) for name, s in self.splits.items()
+        }
 
     # -------------------------------------------------------------- loaders
 

@@ -11,6 +11,7 @@ from torch.utils.data import Dataset
 
 from walt.data.index import SceneIndex
 from walt.data.tokens import TokenSource
+from walt.utils.keyed_random import keyed_permutation
 
 TENSOR_FIELDS = {  # index field -> dtype in the sample
     "trajectory": torch.float32,
@@ -23,6 +24,16 @@ TENSOR_FIELDS = {  # index field -> dtype in the sample
 }
 
 
+def derangement(n: int, seed: int, *keys: int | str) -> np.ndarray:
+    """A keyed permutation of ``range(n)`` without fixed points (n >= 2): one cycle through a shuffled order."""
+    if n < 2:
+        raise ValueError(f"cannot shuffle the world-model tokens of a split with {n} scene(s)")
+    order = keyed_permutation(seed, n, "token_shuffle", *keys)
+    out = np.empty(n, dtype=np.int64)
+    out[order] = np.roll(order, -1)  # scene order[i] reads the tokens of scene order[i + 1]
+    return out
+
+
 class SceneDataset(Dataset):
     """Samples of one split (the sample dict of the design's data contract).
 
@@ -30,12 +41,21 @@ class SceneDataset(Dataset):
     builds per-sample dicts; ``__getitem__`` is the same path for a single row.
     """
 
-    def __init__(self, index: SceneIndex, split: str, token_source: TokenSource | None = None):
+    def __init__(
+        self,
+        index: SceneIndex,
+        split: str,
+        token_source: TokenSource | None = None,
+        token_shuffle_seed: int | None = None,
+    ):
         self.index = index
         self.split = split
         self.token_source = token_source
         self._log_names = index.log_names
         self._token_rows = token_source.rows(index.tokens) if token_source is not None else None
+        if token_shuffle_seed is not None and self._token_rows is not None:
+            # the blind control: every scene gets the world-model tokens of another scene of the split
+            self._token_rows = self._token_rows[derangement(len(self), token_shuffle_seed, split)]
 
     def __len__(self) -> int:
         return len(self.index)

@@ -14,14 +14,11 @@ from omegaconf import DictConfig, OmegaConf
 from walt.stages.data import SCENE_KEYS
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import StageEntry, StageStore
+from walt.utils.config import plain
 from walt.utils.io import atomic_write_json
 
 log = logging.getLogger(__name__)
 OBJECTIVES = ("ae", "walt", "jepa")
-
-
-def _plain(node) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
 def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
@@ -34,21 +31,21 @@ def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
             f"experiment {name!r} has no Stage 1 tokenizer (tokenizer.objective={objective!r}); "
             f"Stage 1 runs for experiments ae, walt, jepa (and repa, which reuses jepa's)"
         )
-    data = _plain(cfg.data)
+    data = plain(cfg.data)
     key = {
         "objective": objective,
-        "model": _plain(t.model),
+        "model": plain(t.model),
         "lambda_rec": t.lambda_rec,
-        "train": _plain(t.train),
+        "train": plain(t.train),
         "seed": int(cfg.seed),
         "data": {k: data[k] for k in SCENE_KEYS},
     }
     inputs = {}
     if objective == "walt":
-        key |= {"lambda_align": t.lambda_align, "align": _plain(t.align)}
+        key |= {"lambda_align": t.lambda_align, "align": plain(t.align)}
         inputs["world_model"] = str(data["token_store_hash"])
     if objective == "jepa":
-        key["jepa"] = _plain(t.jepa)
+        key["jepa"] = plain(t.jepa)
     return key, inputs
 
 
@@ -62,22 +59,22 @@ def build_task(cfg: DictConfig, teacher_channels: int | None = None):
     from walt.tasks.tokenizer import JEPATrajPretraining, TokenizerPretraining
 
     t = cfg.tokenizer
-    train = _plain(t.train)
+    train = plain(t.train)
     common = {
-        "model": _plain(t.model),
+        "model": plain(t.model),
         "lambda_rec": t.lambda_rec,
         "lr": train["lr"],
         "weight_decay": train["weight_decay"],
         "seed": int(cfg.seed),
     }
     if t.objective == "jepa":
-        return JEPATrajPretraining(jepa=_plain(t.jepa), global_batch=train["batch_size"], **common)
+        return JEPATrajPretraining(jepa=plain(t.jepa), global_batch=train["batch_size"], **common)
     align = t.objective == "walt"
     if align and teacher_channels is None:
         raise ValueError("walt's L_WALT needs the world model's token width (teacher_channels)")
     return TokenizerPretraining(
         lambda_align=t.lambda_align if align else 0.0,
-        align=_plain(t.align),
+        align=plain(t.align),
         teacher_channels=teacher_channels if align else None,
         **common,
     )
@@ -92,7 +89,7 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
     from walt.tasks.callbacks import DestroyProcessGroupAtExit
 
     t = cfg.tokenizer
-    train = _plain(t.train)
+    train = plain(t.train)
     L.seed_everything(int(cfg.seed), workers=True)
     needs_tokens = t.objective == "walt"
     overrides = {"batch_size": train["batch_size"]}

@@ -14,13 +14,10 @@ from omegaconf import DictConfig, OmegaConf
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import StageEntry, StageStore
 from walt.stages.world import world_entry
+from walt.utils.config import plain
 from walt.utils.io import atomic_write_json
 
 log = logging.getLogger(__name__)
-
-
-def _plain(node) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
 def bev_entry(store_root: str, cfg: DictConfig) -> StageEntry:
@@ -28,12 +25,12 @@ def bev_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     from walt.world_model.bev_cache import bev_key
 
     world = world_entry(store_root, cfg.world)
-    return StageStore(store_root).entry("bev", bev_key(world.hash, Grid(**_plain(cfg.world_model.grid))))
+    return StageStore(store_root).entry("bev", bev_key(world.hash, Grid(**plain(cfg.world_model.grid))))
 
 
 def world_model_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     wm = cfg.world_model
-    key = {"name": wm.name, "model": _plain(wm.model), "train": _plain(wm.train), "seed": int(wm.seed)}
+    key = {"name": wm.name, "model": plain(wm.model), "train": plain(wm.train), "seed": int(wm.seed)}
     return StageStore(store_root).entry("world_model", key, {"bev": bev_entry(store_root, cfg).hash})
 
 
@@ -55,7 +52,7 @@ def ensure_bev(cfg: DictConfig, ctx: StageContext) -> Path:
                     world.path / "maps",
                     work,
                     name,
-                    Grid(**_plain(cfg.world_model.grid)),
+                    Grid(**plain(cfg.world_model.grid)),
                     future=name in ("train", "val"),
                     workers=int(cfg.world_model.workers),
                     progress=bool(cfg.world_model.progress),
@@ -76,12 +73,12 @@ def _train(cfg: DictConfig, bev_dir: Path, work: Path, output_dir: Path) -> dict
 
     wm = cfg.world_model
     L.seed_everything(int(wm.seed), workers=True)
-    train = _plain(wm.train)
+    train = plain(wm.train)
     data = BevDataModule(
         BevArrays(bev_dir, "train"), BevArrays(bev_dir, "val"), train["batch_size"], int(wm.seed), int(wm.num_workers)
     )
     task = WorldModelPretraining(
-        model=_plain(wm.model),
+        model=plain(wm.model),
         lr=train["lr"],
         weight_decay=train["weight_decay"],
         pos_weight=train["pos_weight"],

@@ -1,0 +1,30 @@
+# Stage 2: the rectified-flow planner (walt.models.planner.TrajDiT, walt.models.flow.RectifiedFlow).
+# (paper) marks the WALT paper's values, (Epona) Epona's TrajDiT, (REPA) REPA's, the rest are ours.
+target: null                # raw | latent, set by the experiment
+model:
+  hidden: 128               # 1024 (Epona) at scale=paper
+  heads: 4                  # 8 (Epona)
+  dual_blocks: 2            # 1 (Epona)
+  single_blocks: 2          # 1 (Epona)
+  mlp_ratio: 4.0            # (Epona)
+  qkv_bias: true            # (Epona)
+  cond_pos: true            # learned 2-D positional embedding of the world-model grid cells
+  cond_pool: [4, 4]         # average-pool the 8 x 8 world-model grid for the planner (null: every token)
+  ego_channels: 8           # ego-status token: velocity, acceleration, driving command (0: none)
+  rope_theta: 10000.0       # (Epona)
+flow:
+  steps: 10                 # Euler steps on a uniform grid, the same for every variant
+  sample_seed: 0            # keys the starting noise of each scene's plan
+repa:
+  weight: 0.0               # 0.1 for repa (paper)
+  hidden: 512               # projector MLP width (2048 in REPA)
+train:
+  epochs: 20
+  batch_size: 64            # global
+  eval_batch_size: 256      # planning the val split after training
+  lr: 2.0e-4
+  betas: [0.9, 0.95]        # (Epona)
+  weight_decay: 0.01        # (Epona)
+  warmup_steps: 200
+  schedule: cosine          # cosine to zero after a linear warm-up (or constant)
+  val_every: 5              # epochs between validations (sampled plans, open-loop errors)

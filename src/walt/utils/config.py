@@ -1,0 +1,12 @@
+"""Small helpers for Hydra/OmegaConf configs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+
+def plain(node: Any) -> Any:
+    """A config node as plain Python containers (resolved); anything else unchanged."""
+    return OmegaConf.to_container(node, resolve=True) if isinstance(node, (DictConfig, ListConfig)) else node

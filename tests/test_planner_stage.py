@@ -1,0 +1,81 @@
+"""Stage 2 from the command line: latent (walt), REPA-Traj (repa) and the blind control under 2-rank DDP."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from walt._conf import config_dir
+from walt.models.tokenizer import load_tokenizer
+from walt.tasks.planner import LatentPlanner, REPATrajPlanner
+
+from helpers import walt_train
+
+VARIANTS = {  # experiment -> (LightningModule, extra overrides)
+    "walt": (LatentPlanner, []),
+    "repa": (REPATrajPlanner, []),
+    "blind": (LatentPlanner, ["trainer=ddp_cpu"]),
+}
+
+
+def _planner_entries(root: Path) -> dict[str, Path]:
+    out = {}
+    for entry in (root / "walt-outputs" / "store" / "planner").iterdir():
+        if entry.is_dir() and not entry.name.endswith(".partial"):
+            m = json.loads((entry / "metrics.json").read_text())
+            name = "repa" if m["repa"] else "blind" if m["blind"] else "raw" if m["target"] == "raw" else "latent"
+            out[name] = entry
+    return out
+
+
+def _val_batch(root: Path, experiment: str, n: int) -> tuple[dict, list[str]]:
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        cfg = compose(
+            "train", overrides=[f"paths.root={root / 'walt-outputs'}", f"experiment={experiment}", "scale=tiny"]
+        )
+    dm = instantiate(cfg.data, progress=False)
+    dm.setup()
+    val = dm.dataset("val")
+    return val.__getitems__(list(range(n))), val.index.tokens
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", list(VARIANTS))
+def test_stage_2_from_the_command_line(experiment, tmp_path_factory):
+    root = tmp_path_factory.getbasetemp() / "stage1"  # shares the tiny world and tokenizers with Stage 1's tests
+    root.mkdir(exist_ok=True)
+    cls, extra = VARIANTS[experiment]
+    walt_train(root, f"experiment={experiment}", *extra)
+    entry = _planner_entries(root)["latent" if experiment == "walt" else experiment]
+    metrics = json.loads((entry / "metrics.json").read_text())
+    assert metrics["target"] == ("latent" if experiment == "walt" else "raw")
+    assert metrics["sampling_steps"] == 10 and metrics["epochs"] == 2
+    val = metrics["val"]
+    assert 0 < val["l2_1s"] < val["l2_2s"] < val["l2_3s"] < val["l2_4s"] == pytest.approx(val["fde"])
+    assert 0 < val["ade"] < 50
+    plans = pickle.loads((entry / "predictions" / "val.pkl").read_bytes())
+    assert len(plans) == metrics["val_scenes"]
+    assert all(p.shape == (8, 3) and p.dtype == np.float32 and np.isfinite(p).all() for p in plans.values())
+
+    # the checkpoint loads back as its own class and reproduces the stored plans
+    task = cls.load_from_checkpoint(entry / "checkpoints" / "last.ckpt", map_location="cpu").eval()
+    for tok in task.frozen_tokenizers():  # the Stage 1 tokenizer travels in the checkpoint, unchanged
+        (tok_entry,) = [
+            p
+            for p in (root / "walt-outputs" / "store" / "tokenizer").iterdir()
+            if p.is_dir()
+            and json.loads((p / "metrics.json").read_text())["objective"]
+            == ("jepa" if cls is REPATrajPlanner else "walt")
+        ]
+        ref = load_tokenizer(tok_entry / "tokenizer.pt").state_dict()
+        assert all(torch.equal(v, ref[k]) for k, v in tok.state_dict().items())
+    batch, tokens = _val_batch  # blind: the same derangement of the tokens as in the stage(root, experiment, 12)
+    again = task.plan(batch).numpy()
+    assert np.allclose(again, np.stack([plans[t] for t in tokens[:12]]), atol=1e-5)
