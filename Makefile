@@ -34,9 +34,9 @@ format: install  ## ruff format + autofix
 	$(BIN)/ruff format src tests experiments
 	$(BIN)/ruff check --fix src tests experiments
 
-run: install  ## the main job on the embedded default (completed once Stage 2 and the evaluation land)
-	@echo "make run: Stage 2 and the evaluation are not part of walt yet, so there is no main job to run."
-	@echo "What runs today is the chain up to Stage 1 (world, world model, tokens, tokenizer):"
+run: install  ## the main job on the embedded default (completed once the evaluation lands)
+	@echo "make run: PDM scoring (the evaluation) is not part of walt yet, so there is no main job to run."
+	@echo "What runs today is the chain up to Stage 2 (world, world model, tokens, tokenizer, planner):"
 	@echo "  $(BIN)/walt-train experiment=walt"
 	@exit 2
 

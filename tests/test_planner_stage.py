@@ -6,6 +6,7 @@ import json
 import pickle
 from pathlib import Path
 
+import lightning as L
 import numpy as np
 import pytest
 import torch
@@ -14,6 +15,7 @@ from hydra.utils import instantiate
 
 from walt._conf import config_dir
 from walt.models.tokenizer import load_tokenizer
+from walt.tasks.callbacks import PlanWriter
 from walt.tasks.planner import LatentPlanner, REPATrajPlanner
 
 from helpers import walt_train
@@ -35,20 +37,18 @@ def _planner_entries(root: Path) -> dict[str, Path]:
     return out
 
 
-def _val_batch(root: Path, experiment: str, n: int) -> tuple[dict, list[str]]:
+def _datamodule(root: Path, experiment: str):
+    overrides = [f"paths.root={root / 'walt-outputs'}", f"experiment={experiment}", "scale=tiny"]
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        cfg = compose(
-            "train", overrides=[f"paths.root={root / 'walt-outputs'}", f"experiment={experiment}", "scale=tiny"]
-        )
-    dm = instantiate(cfg.data, progress=False)
+        cfg = compose("train", overrides=overrides)
+    dm = instantiate(cfg.data, progress=False, batch_size=16)
     dm.setup()
-    val = dm.dataset("val")
-    return val.__getitems__(list(range(n))), val.index.tokens
+    return dm
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", list(VARIANTS))
-def test_stage_2_from_the_command_line(experiment, tmp_path_factory):
+def test_stage_2_from_the_command_line(experiment, tmp_path_factory, tmp_path):
     root = tmp_path_factory.getbasetemp() / "stage1"  # shares the tiny world and tokenizers with Stage 1's tests
     root.mkdir(exist_ok=True)
     cls, extra = VARIANTS[experiment]
@@ -75,6 +75,10 @@ def test_stage_2_from_the_command_line(experiment, tmp_path_factory):
         ]
         ref = load_tokenizer(tok_entry / "tokenizer.pt").state_dict()
         assert all(torch.equal(v, ref[k]) for k, v in tok.state_dict().items())
-    batch, tokens = _val_batch(root, experiment, 12)  # blind: the same derangement of the tokens as the stage
-    again = task.plan(batch).numpy()
-    assert np.allclose(again, np.stack([plans[t] for t in tokens[:12]]), atol=1e-5)
+    # trainer.predict with PlanWriter gives the same {token: poses} (blind: the same derangement of the tokens)
+    out = tmp_path / "val.pkl"
+    trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, callbacks=[PlanWriter(out)])
+    trainer.predict(task, dataloaders=_datamodule(root, experiment).val_dataloader(), return_predictions=False)
+    again = pickle.loads(out.read_bytes())
+    assert again.keys() == plans.keys()
+    assert all(np.allclose(again[t], plans[t], atol=1e-5) for t in plans)

@@ -108,7 +108,7 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
     import lightning as L
     import numpy as np
     import torch
-    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
     from lightning.pytorch.loggers import TensorBoardLogger
 
     from walt.models.tokenizer import load_tokenizer
@@ -139,7 +139,7 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
         check_val_every_n_epoch=int(train["val_every"]),
         default_root_dir=str(work),
         logger=TensorBoardLogger(str(output_dir), name="tb", version=f"planner_{name}", default_hp_metric=False),
-        callbacks=[ckpt, DestroyProcessGroupAtExit()],
+        callbacks=[ckpt, LearningRateMonitor(logging_interval="step"), DestroyProcessGroupAtExit()],
     )
     last = work / "checkpoints" / "last.ckpt"
     started = time.perf_counter()

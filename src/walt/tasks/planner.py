@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import lightning as L
 import numpy as np
@@ -14,6 +15,9 @@ from walt.models.planner import PlannerConfig, TrajDiT
 from walt.models.repa import REPAProjector, group_tokens, repa_loss
 from walt.models.targets import TrajectoryTarget
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer, load_tokenizer
+
+# The frozen Stage 1 tokenizer stays in eval mode on purpose; Lightning warns about any such module.
+warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode at the start of training")
 
 HORIZONS_S = (1, 2, 3, 4)  # open-loop L2 at these horizons (waypoints every 0.5 s from 0.5 s)
 
