@@ -65,10 +65,9 @@ def comfort_signals(states: np.ndarray, version: str = "v2") -> dict[str, np.nda
         raise ValueError(f"unknown evaluator version {version!r}; expected 'v1' or 'v2'")
     acc_window, jerk_window = WINDOWS[version]
     ax, ay = states[..., AX], states[..., AY]
-    if version == "v2":  # longitudinal acceleration shifted from the rear axle to the centre
+    ax_lon = ax  # v2 shifts the longitudinal acceleration from the rear axle to the centre
+    if version == "v2":
         ax_lon = ax + REAR_TO_CENTER * (states[..., YAW_RATE] ** 2 + states[..., YAW_ACC])
-    else:
-        ax_lon = ax
     return {
         "lon_acceleration": _smooth(ax_lon, acc_window),
         "lat_acceleration": _smooth(ay, acc_window),
