@@ -14,3 +14,6 @@ tokenizer:
 planner:
   model: {hidden: 128, heads: 4, dual_blocks: 2, single_blocks: 2, cond_pool: [4, 4]}
   train: {epochs: 20, batch_size: 64}
+eval:
+  workers: 2
+  plan_batch_size: 256

@@ -18,3 +18,6 @@ planner:   # Epona's TrajDiT: 1 dual + 1 single block, hidden 1024, 8 heads; eve
   model: {hidden: 1024, heads: 8, dual_blocks: 1, single_blocks: 1, cond_pool: null}
   repa: {hidden: 2048}
   train: {epochs: 20, batch_size: 256, lr: 1.0e-4, warmup_steps: 1000}
+eval:
+  workers: 2
+  plan_batch_size: 256

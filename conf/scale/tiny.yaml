@@ -22,3 +22,6 @@ planner:
   model: {hidden: 32, heads: 2, dual_blocks: 1, single_blocks: 1}
   repa: {hidden: 32}
   train: {epochs: 2, batch_size: 16, eval_batch_size: 64, warmup_steps: 5, val_every: 1}
+eval:
+  workers: 1          # the tiny test split is scored faster in-process than by spawning workers
+  plan_batch_size: 64

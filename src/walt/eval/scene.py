@@ -49,6 +49,7 @@ def polygons_from_corners(corners: np.ndarray) -> np.ndarray:
 class ScoringScene:
     token: str
     log_name: str
+    map_name: str
     timestamp_us: int
     ego_state: np.ndarray  # (7,) global rear axle: x, y, heading, vx, vy, ax, ay (body frame)
     human_trajectory: np.ndarray  # (8, 3) local
@@ -118,6 +119,7 @@ class ScoringScene:
         return cls(
             token=str(token),
             log_name=str(cache["log_name"]),
+            map_name=str(cache.get("map_name", "")),
             timestamp_us=int(cache["timestamp_us"]),
             ego_state=np.asarray(cache["ego_state"], dtype=np.float64),
             human_trajectory=np.asarray(cache["human_trajectory"], dtype=np.float64),

@@ -1,0 +1,11 @@
+# The PDM score (walt.eval): navsim v1.1 PDMS and v2.2 EPDMS on the embedded world's metric caches.
+split: test                 # the scored split; its metric caches live in the world's store entry
+metric_cache: ${walt_world:}/metric_cache/${eval.split}
+maps: ${walt_world:}/maps   # lane speed limits for the PDM-Closed reference (null: 15 m/s everywhere)
+version: both               # v1 | v2 | both
+human_filter: true          # v2: a sub-metric the logged human scores exactly 0 on is set to 1
+baselines: [human, constant_velocity]   # scored by the same code, rows beside the agent's
+predictions: null           # a {token: (8, 3) poses} pickle to score instead of this experiment's planner
+plan_batch_size: 256
+workers: 2                  # processes
+progress: true

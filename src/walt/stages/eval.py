@@ -1,0 +1,192 @@
+"""Stage ``eval``: plans -> PDMS / EPDMS per scene, a summary and a table row (also ``walt-eval``)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+from importlib.metadata import version as package_version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from walt.stages.reference import SCORER_VERSION, build_references, load_references
+from walt.stages.registry import StageContext, register_stage
+from walt.stages.store import StageEntry, StageStore
+from walt.utils.io import atomic_write_json, atomic_write_pickle, atomic_write_text
+
+log = logging.getLogger(__name__)
+VERSIONS = {"v1": ("v1",), "v2": ("v2",), "both": ("v1", "v2")}
+TABLE_V1 = ("nc", "dac", "ep", "ttc", "c", "pdms")
+TABLE_V2 = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "epdms")
+
+
+def versions(cfg: DictConfig) -> tuple[str, ...]:
+    v = str(cfg.eval.version)
+    if v not in VERSIONS:
+        raise ValueError(f"eval.version={v!r}: expected v1, v2 or both")
+    return VERSIONS[v]
+
+
+def _eval_key(cfg: DictConfig) -> dict:
+    return {"split": str(cfg.eval.split), "versions": list(versions(cfg)), "human_filter": bool(cfg.eval.human_filter)}
+
+
+def load_predictions(path: str | Path) -> dict[str, np.ndarray]:
+    """A ``{token: (8, 3) poses}`` pickle, checked (restricted unpickler: builtins and numpy only)."""
+    from walt.data.navsim.pickle_io import loads
+
+    path = Path(path)
+    try:
+        obj = loads(path.read_bytes())
+    except Exception as err:
+        raise ValueError(f"{path}: cannot read predictions ({type(err).__name__}: {err})") from err
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path}: predictions must be a dict {{token: (8, 3) poses}}, got {type(obj).__name__}")
+    out = {}
+    for token, poses in obj.items():
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.shape != (8, 3) or not np.isfinite(poses).all():
+            raise ValueError(f"{path}: scene {token}: expected finite (8, 3) poses, got shape {poses.shape}")
+        out[str(token)] = poses
+    return out
+
+
+def _agent(cfg: DictConfig, work: Path) -> tuple[str, dict[str, np.ndarray] | str, dict]:
+    """(name, plans, identity) of what is scored: a predictions file, or this experiment's planner."""
+    if cfg.eval.predictions:
+        path = Path(cfg.eval.predictions)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+        return path.stem, load_predictions(path), {"predictions": digest}
+    from walt.stages.planner import planner_entry
+
+    entry = planner_entry(cfg.paths.store, cfg)
+    return OmegaConf.select(cfg, "experiment_name") or "planner", entry, {"planner": entry.hash}
+
+
+def _plan_split(cfg: DictConfig, entry: StageEntry, work: Path) -> dict[str, np.ndarray]:
+    import torch
+    from hydra.utils import instantiate
+
+    from walt.tasks.planner import LatentPlanner, REPATrajPlanner, plan_split
+
+    ckpt = entry.path / "checkpoints" / "last.ckpt"
+    if not ckpt.is_file():
+        raise FileNotFoundError(f"{ckpt}: the planner of this experiment is not trained; run walt-train stage=planner")
+    hparams = torch.load(ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]
+    cls = REPATrajPlanner if "repa" in hparams else LatentPlanner
+    task = cls.load_from_checkpoint(ckpt, map_location="cpu")
+    dm = instantiate(cfg.data)
+    dm.setup()
+    plans = plan_split(task, dm.dataset(cfg.eval.split), int(cfg.eval.plan_batch_size), bool(cfg.eval.progress))
+    atomic_write_pickle(work / "predictions" / f"{cfg.eval.split}.pkl", plans)
+    return {k: v.astype(np.float64) for k, v in plans.items()}
+
+
+def _summary(rows: list[dict], vs, extra: dict) -> dict:
+    from walt.eval.score import summarize
+
+    return summarize(rows, vs) | extra
+
+
+def _table_row(name: str, summary: dict, vs) -> str:
+    cells = [name]
+    for v, cols in (("v1", TABLE_V1), ("v2", TABLE_V2)):
+        if v in vs:
+            cells += [f"{100 * summary[f'{v}_{c}']:.1f}" for c in cols]
+    return "| " + " | ".join(cells) + " |"
+
+
+def table_header(vs) -> str:
+    cols = ["agent"]
+    if "v1" in vs:
+        cols += ["NC", "DAC", "EP", "TTC", "C", "PDMS"]
+    if "v2" in vs:
+        cols += ["NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC", "EPDMS"]
+    return "| " + " | ".join(cols) + " |\n|" + "---|" * len(cols)
+
+
+def _stamp(cfg: DictConfig, tokens, identity: dict) -> dict:
+    from walt.eval.score import SEMANTICS
+    from walt.eval.split import token_list_hash
+    from walt.stages.reference import reference_entry
+
+    return {
+        "semantics": dict(SEMANTICS),
+        "scorer": SCORER_VERSION,
+        "split": str(cfg.eval.split),
+        "token_list_hash": token_list_hash(tokens),
+        "human_filter": bool(cfg.eval.human_filter),
+        "stage_hashes": identity | {"reference": reference_entry(cfg).hash},
+        "packages": {p: package_version(p) for p in ("walt", "numpy", "scipy", "shapely", "torch")},
+    }
+
+
+def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry:
+    """Score ``agent`` (plans, a planner entry or a baseline name) into its own eval store entry."""
+    from walt.eval.split import available_workers, metric_cache_paths, score_split, write_rows_csv
+
+    entry = StageStore(cfg.paths.store).entry("eval", _eval_key(cfg) | {"agent": name}, identity)
+    if entry.is_complete():
+        return entry
+    paths = metric_cache_paths(cfg.eval.metric_cache)
+    refs = load_references(cfg)
+    vs = versions(cfg)
+    with entry.build() as work:
+        plans = _plan_split(cfg, agent, work) if isinstance(agent, StageEntry) else agent
+        extra = 0
+        if isinstance(plans, dict):
+            extra = len(set(plans) - set(paths))
+            missing = sorted(set(paths) - set(plans))
+            if missing:
+                raise ValueError(f"{len(missing)} scene(s) of split {cfg.eval.split} have no plan, e.g. {missing[:3]}")
+        rows = score_split(
+            paths,
+            plans,
+            refs,
+            vs,
+            bool(cfg.eval.human_filter),
+            available_workers(cfg.eval.workers),
+            bool(cfg.eval.progress),
+        )
+        write_rows_csv(work / "scenes.csv", rows)
+        summary = _summary(rows, vs, {"agent": name, "predictions_not_scored": extra} | _stamp(cfg, paths, identity))
+        atomic_write_json(work / "summary.json", summary)
+        atomic_write_text(work / "row.md", table_header(vs) + "\n" + _table_row(name, summary, vs) + "\n")
+    return entry
+
+
+@register_stage(
+    "eval",
+    help="score plans with NAVSIM's PDMS (v1.1) and EPDMS (v2.2): per-scene CSV, summary, table row",
+    order=70,
+    applies=lambda cfg: (
+        bool(OmegaConf.select(cfg, "eval.predictions")) or OmegaConf.select(cfg, "planner.target") in ("raw", "latent")
+    ),
+)
+def run_eval(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
+    build_references(cfg)
+    vs = versions(cfg)
+    name, agent, identity = _agent(cfg, ctx.output_dir)
+    entries = {name: score_agent(cfg, name, agent, identity)}
+    from walt.stages.world import world_entry
+
+    base_identity = {"world": world_entry(cfg.paths.store, cfg.world).hash} if cfg.world.kind == "embedded" else {}
+    for baseline in cfg.eval.baselines or []:
+        entries[baseline] = score_agent(cfg, baseline, str(baseline), base_identity)
+    out_dir = ctx.output_dir / "eval"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines, result = [table_header(vs)], {}
+    for n, entry in entries.items():
+        summary = json.loads((entry.path / "summary.json").read_text())
+        lines.append(_table_row(n, summary, vs))
+        shutil.copyfile(entry.path / "scenes.csv", out_dir / f"{n}_scenes.csv")
+        shutil.copyfile(entry.path / "summary.json", out_dir / f"{n}_summary.json")
+        result[n] = {k: summary[k] for k in summary if k.startswith(("v1_", "v2_"))} | {"path": str(entry.path)}
+    table = "\n".join(lines) + "\n"
+    atomic_write_text(out_dir / "table.md", table)
+    log.info("PDM scores on %s (%%):\n%s", cfg.eval.split, table)
+    return result

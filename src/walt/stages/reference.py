@@ -1,0 +1,83 @@
+"""Stage ``reference``: the PDM-Closed reference of every scored scene, once per world and split."""
+
+from __future__ import annotations
+
+import io
+import logging
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from walt.stages.registry import StageContext, register_stage
+from walt.stages.store import StageEntry, StageStore
+from walt.stages.world import world_entry
+from walt.utils.io import atomic_write_json
+
+log = logging.getLogger(__name__)
+SCORER_VERSION = "walt-pdm-1 (navsim v1.1 PDMS, v2.2 EPDMS)"  # bump when the scorer's numbers change
+REFERENCE_VERSION = 1  # bump when PDM-Closed's proposals change
+
+
+def reference_entry(cfg: DictConfig) -> StageEntry:
+    key = {"split": str(cfg.eval.split), "scorer": SCORER_VERSION, "reference": REFERENCE_VERSION}
+    inputs = {"world": world_entry(cfg.paths.store, cfg.world).hash} if cfg.world.kind == "embedded" else {}
+    if cfg.world.kind != "embedded":
+        key["metric_cache"] = str(cfg.eval.metric_cache)
+    return StageStore(cfg.paths.store).entry("reference", key, inputs)
+
+
+def load_references(cfg: DictConfig) -> dict[str, np.ndarray]:
+    entry = reference_entry(cfg)
+    path = entry.path / "reference.npz"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path}: no PDM-Closed reference for split {cfg.eval.split}; run walt-train stage=reference"
+        )
+    data = np.load(path)
+    return dict(zip(data["tokens"].tolist(), data["poses"], strict=True))
+
+
+def build_references(cfg: DictConfig) -> StageEntry:
+    from walt.eval.split import available_workers, compute_references, metric_cache_paths
+    from walt.utils.io import atomic_write_bytes
+
+    entry = reference_entry(cfg)
+    if entry.is_complete():
+        return entry
+    paths = metric_cache_paths(cfg.eval.metric_cache)
+    maps = Path(cfg.eval.maps) if cfg.eval.maps else None
+    with entry.build() as work:
+        refs = compute_references(
+            paths, work / "chunks", maps, available_workers(cfg.eval.workers), bool(cfg.eval.progress)
+        )
+        buf = io.BytesIO()
+        np.savez(buf, **refs)
+        atomic_write_bytes(work / "reference.npz", buf.getvalue())
+        counts = np.bincount(refs["proposal"], minlength=15)
+        atomic_write_json(
+            work / "summary.json",
+            {
+                "split": str(cfg.eval.split),
+                "scenes": len(refs["tokens"]),
+                "scorer": SCORER_VERSION,
+                "proposal_counts": counts.tolist(),
+                "mean_internal_score": float(refs["score"].mean()),
+            },
+        )
+        shutil.rmtree(work / "chunks")
+    return entry
+
+
+@register_stage(
+    "reference",
+    help="PDM-Closed reference per scored scene (IDM proposals from the present only), beside the metric cache",
+    order=65,
+    applies=lambda cfg: OmegaConf.select(cfg, "eval") is not None,
+)
+def run_reference(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
+    entry = build_references(cfg)
+    log.info("PDM-Closed references for %s: %s", cfg.eval.split, entry.path)
+    return {"path": str(entry.path), "hash": entry.hash}
