@@ -219,3 +219,22 @@ def write_rows_csv(path: Path, rows: list[dict]) -> None:
 
 def available_workers(requested: int) -> int:
     return max(1, min(int(requested), os.cpu_count() or 1))
+
+
+class BatchScorer:
+    """Scores batches of plans by scene token (for a LightningModule's ``test_step``).
+
+    Holds the split's metric-cache paths and PDM-Closed references; caches are read on demand.
+    """
+
+    def __init__(self, paths: dict[str, Path], references: dict[str, np.ndarray], human_filter: bool = True):
+        self.paths, self.references, self.human_filter = paths, references, human_filter
+
+    def __call__(self, tokens: list[str], plans: np.ndarray) -> tuple[list[dict], np.ndarray]:
+        missing = [t for t in tokens if t not in self.paths]
+        if missing:
+            raise ScoringError(f"{len(missing)} scene(s) have no metric cache, e.g. {missing[:3]}")
+        scenes = [_read_scene(self.paths[t]) for t in tokens]
+        for s in scenes:
+            s.reference = self.references.get(s.token)
+        return score_scenes(scenes, np.asarray(plans, dtype=np.float64), ("v1", "v2"), self.human_filter)

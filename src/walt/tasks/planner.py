@@ -123,6 +123,30 @@ class LatentPlanner(L.LightningModule):
     def predict_step(self, batch, batch_idx):
         return {"token": list(batch["token"]), "poses": self.plan(batch).float().cpu()}
 
+    # ------------------------------------------------------------------ test: the PDM score
+
+    def attach_scorer(self, scorer) -> None:
+        """Score ``trainer.test`` batches with a ``walt.eval.split.BatchScorer`` (PDMS and EPDMS per scene,
+        de-duplicated across DDP ranks by ``scene_idx``); it is not part of the checkpoint."""
+        from walt.eval.metric import PDMScore
+
+        self.scorer = scorer
+        self.pdm = PDMScore()
+
+    def test_step(self, batch, batch_idx):
+        if getattr(self, "scorer", None) is None:
+            raise RuntimeError("trainer.test scores plans with the PDM score: call task.attach_scorer(...) first")
+        plans = self.plan(batch)
+        rows, states = self.scorer(list(batch["token"]), plans.double().cpu().numpy())
+        self.pdm.update(batch["scene_idx"], rows, states)
+        for name, value in open_loop_errors(plans, batch["trajectory"]).items():
+            self.log(f"test/{name}", value, sync_dist=True, batch_size=len(plans))
+
+    def on_test_epoch_end(self) -> None:
+        for name, value in self.pdm.compute().items():  # already gathered over the ranks
+            self.log(f"test/{name}", value.float(), rank_zero_only=True)
+        self.pdm.reset()
+
     def configure_optimizers(self):
         decay, no_decay = [], []
         for name, p in self.named_parameters():

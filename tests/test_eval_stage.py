@@ -1,0 +1,115 @@
+"""The reference and eval stages on the tiny embedded world, walt-eval, and the planner's test step."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import pickle
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from walt._conf import config_dir
+from walt.eval.split import BatchScorer, metric_cache_paths
+from walt.stages.reference import load_references
+from walt.tasks.planner import LatentPlanner
+
+from helpers import walt_train
+
+WALT_EVAL = shutil.which("walt-eval") or str(Path(sys.executable).parent / "walt-eval")
+
+
+def _cfg(root: Path, *overrides: str):
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        return compose("train", overrides=[f"paths.root={root / 'walt-outputs'}", "scale=tiny", *overrides])
+
+
+def _summaries(root: Path) -> dict[str, Path]:
+    out = {}
+    for entry in (root / "walt-outputs" / "store" / "eval").iterdir():
+        if entry.is_dir() and not entry.name.endswith(".partial"):
+            out.setdefault(json.loads((entry / "summary.json").read_text())["agent"], []).append(entry)
+    return out
+
+
+@pytest.fixture(scope="module")
+def raw_run(tmp_path_factory) -> Path:
+    root = tmp_path_factory.getbasetemp() / "stage1"  # the tiny world shared with the Stage 1/2 tests
+    root.mkdir(exist_ok=True)
+    walt_train(root, "experiment=raw")
+    return root
+
+
+@pytest.mark.slow
+def test_the_chain_scores_the_planner_and_the_baselines(raw_run):
+    entries = _summaries(raw_run)
+    assert {"raw", "human", "constant_velocity"} <= set(entries)
+    cfg = _cfg(raw_run, "experiment=raw")
+    n_scenes = len(metric_cache_paths(cfg.eval.metric_cache))
+    for name in ("raw", "human", "constant_velocity"):
+        (entry,) = entries[name]
+        summary = json.loads((entry / "summary.json").read_text())
+        assert summary["scenes"] == n_scenes and summary["semantics"]["v1"] == "navsim v1.1 PDMS"
+        assert summary["token_list_hash"] and summary["stage_hashes"]["reference"]
+        with open(entry / "scenes.csv") as f:
+            rows = list(csv.DictReader(f))
+        assert len(rows) == n_scenes and {"v1_pdms", "v2_epdms", "v2_ec", "v2_tlc"} <= set(rows[0])
+        pdms = [float(r["v1_pdms"]) for r in rows]
+        assert summary["v1_pdms"] == pytest.approx(np.mean(pdms))
+        # EC is defined wherever a scene has a predecessor 0.5 s earlier in its log
+        assert summary["v2_ec_scenes"] > 0 and sum(r["v2_ec"] != "" for r in rows) == summary["v2_ec_scenes"]
+    human = json.loads((entries["human"][0] / "summary.json").read_text())
+    # the logged expert, unfiltered (v1): no at-fault collision, right direction, and (v2) no red light
+    assert human["v1_nc"] >= 0.99 and human["v1_ddc"] >= 0.99 and human["v2_tlc"] >= 0.99
+    assert human["v1_pdms"] > json.loads((entries["constant_velocity"][0] / "summary.json").read_text())["v1_pdms"]
+    table = sorted((raw_run / "walt-outputs").glob("logs/**/eval/table.md"))
+    assert table and "| human |" in table[-1].read_text()
+
+
+@pytest.mark.slow
+def test_walt_eval_scores_a_predictions_file_like_the_stage(raw_run, tmp_path):
+    (entry,) = _summaries(raw_run)["raw"]
+    stage = json.loads((entry / "summary.json").read_text())
+    plans = pickle.loads((entry / "predictions" / "test.pkl").read_bytes())
+    path = tmp_path / "mine.pkl"
+    path.write_bytes(pickle.dumps(plans))
+    cmd = [WALT_EVAL, f"predictions={path}", "version=v1", "scale=tiny", "eval.baselines=[]", "eval.progress=false"]
+    out = subprocess.run(cmd, cwd=raw_run, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    (mine,) = _summaries(raw_run)["mine"]
+    summary = json.loads((mine / "summary.json").read_text())
+    assert "v2_epdms" not in summary and summary["v1_pdms"] == pytest.approx(stage["v1_pdms"])
+    # a bad plan is refused with the file and the scene token
+    token = next(iter(plans))
+    plans[token] = np.zeros((7, 3), dtype=np.float32)
+    path.write_bytes(pickle.dumps(plans))
+    out = subprocess.run(cmd, cwd=raw_run, capture_output=True, text=True, timeout=600)
+    assert out.returncode != 0 and "mine.pkl" in out.stderr and token in out.stderr and "(8, 3)" in out.stderr
+
+
+@pytest.mark.slow
+def test_the_planners_test_step_reports_the_stages_scores(raw_run):
+    from walt.stages.planner import planner_entry
+
+    cfg = _cfg(raw_run, "experiment=raw")
+    task = LatentPlanner.load_from_checkpoint(
+        planner_entry(cfg.paths.store, cfg).path / "checkpoints" / "last.ckpt", map_location="cpu"
+    )
+    task.attach_scorer(BatchScorer(metric_cache_paths(cfg.eval.metric_cache), load_references(cfg)))
+    dm = instantiate(cfg.data, progress=False, batch_size=8)
+    dm.setup()
+    trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False)
+    (result,) = trainer.test(task, dataloaders=dm.test_dataloader(), verbose=False)
+    (entry,) = _summaries(raw_run)["raw"]
+    stage = json.loads((entry / "summary.json").read_text())
+    for key in ("v1_pdms", "v2_epdms", "v1_nc", "v2_ec"):
+        assert result[f"test/{key}"] == pytest.approx(stage[key], abs=1e-5), key
+    assert result["test/scenes"] == stage["scenes"] and not math.isnan(result["test/v2_ec"])
