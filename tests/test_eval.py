@@ -275,3 +275,32 @@ def test_pdm_closed_stops_behind_a_stopped_car_and_ignores_the_future():
     cache["observation"]["poses"][0, 1] = np.nan  # the second object is not there at t = 0
     assert np.allclose(pdm_closed(ScoringScene.from_cache(cache), 12.0)["poses"], ref["poses"])
     assert later["token"] == "s0"
+
+
+# ------------------------------------------------------------------------------------ NAVSIM export
+
+
+def test_export_needs_navsims_devkit(tmp_path):
+    from walt.eval.export import devkit_available, write_submission
+
+    plans = {"tok": np.zeros((8, 3), dtype=np.float32)}
+    if devkit_available():
+        pytest.skip("navsim's devkit is installed: the round trip below covers it")
+    with pytest.raises(ImportError, match="not the PyPI package"):
+        write_submission(plans, tmp_path / "sub.pkl", "team", ["a"], "e", "i", "c")
+
+
+def test_submission_round_trip(tmp_path):
+    pytest.importorskip(
+        "navsim.common.dataclasses", reason="navsim's devkit (github.com/autonomousvision/navsim) is not installed"
+    )
+    import pickle
+
+    from walt.eval.export import write_submission
+
+    poses = np.stack([np.arange(1, 9) * 2.0, np.zeros(8), np.zeros(8)], -1).astype(np.float32)
+    path = write_submission({"tok": poses}, tmp_path / "sub.pkl", "team", ["a", "b"], "e@x", "inst", "here")
+    sub = pickle.loads(path.read_bytes())
+    assert sub["team_name"] == "team" and sub["country / region"] == "here"
+    traj = sub["first_stage_predictions"][0]["tok"]
+    assert np.allclose(traj.poses, poses) and traj.trajectory_sampling.interval_length == 0.5

@@ -9,3 +9,10 @@ predictions: null           # a {token: (8, 3) poses} pickle to score instead of
 plan_batch_size: 256
 workers: 2                  # processes
 progress: true
+export:                     # navsim submission pickle of the scored plans (needs navsim's devkit; else
+  path: null                # the plain {token: poses} pickle is written and the conversion command logged)
+  team_name: ""
+  authors: []
+  email: ""
+  institution: ""
+  country: ""

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from walt.eval.predictions import load_predictions
 from walt.stages.reference import SCORER_VERSION, build_references, load_references
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import StageEntry, StageStore
@@ -33,26 +34,6 @@ def versions(cfg: DictConfig) -> tuple[str, ...]:
 
 def _eval_key(cfg: DictConfig) -> dict:
     return {"split": str(cfg.eval.split), "versions": list(versions(cfg)), "human_filter": bool(cfg.eval.human_filter)}
-
-
-def load_predictions(path: str | Path) -> dict[str, np.ndarray]:
-    """A ``{token: (8, 3) poses}`` pickle, checked (restricted unpickler: builtins and numpy only)."""
-    from walt.data.navsim.pickle_io import loads
-
-    path = Path(path)
-    try:
-        obj = loads(path.read_bytes())
-    except Exception as err:
-        raise ValueError(f"{path}: cannot read predictions ({type(err).__name__}: {err})") from err
-    if not isinstance(obj, dict):
-        raise ValueError(f"{path}: predictions must be a dict {{token: (8, 3) poses}}, got {type(obj).__name__}")
-    out = {}
-    for token, poses in obj.items():
-        poses = np.asarray(poses, dtype=np.float64)
-        if poses.shape != (8, 3) or not np.isfinite(poses).all():
-            raise ValueError(f"{path}: scene {token}: expected finite (8, 3) poses, got shape {poses.shape}")
-        out[str(token)] = poses
-    return out
 
 
 def _agent(cfg: DictConfig, work: Path) -> tuple[str, dict[str, np.ndarray] | str, dict]:
@@ -159,6 +140,26 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
     return entry
 
 
+def _export(cfg: DictConfig, entry: StageEntry) -> None:
+    from walt.eval.export import devkit_available, write_submission
+
+    e = cfg.eval.export
+    plans = load_predictions(cfg.eval.predictions or entry.path / "predictions" / f"{cfg.eval.split}.pkl")
+    if devkit_available():
+        write_submission(plans, e.path, e.team_name, list(e.authors), e.email, e.institution, e.country)
+        log.info("navsim submission: %s", e.path)
+        return
+    plain = Path(str(e.path)).with_suffix(".plain.pkl")
+    atomic_write_pickle(plain, {k: v.astype(np.float32) for k, v in plans.items()})
+    log.warning(
+        "navsim's devkit is not importable here; wrote the plain predictions %s. Convert them where it is: "
+        "python -m walt.eval.export %s %s --team-name ... --authors ... --email ... --institution ... --country ...",
+        plain,
+        plain,
+        e.path,
+    )
+
+
 @register_stage(
     "eval",
     help="score plans with NAVSIM's PDMS (v1.1) and EPDMS (v2.2): per-scene CSV, summary, table row",
@@ -177,6 +178,8 @@ def run_eval(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     base_identity = {"world": world_entry(cfg.paths.store, cfg.world).hash} if cfg.world.kind == "embedded" else {}
     for baseline in cfg.eval.baselines or []:
         entries[baseline] = score_agent(cfg, baseline, str(baseline), base_identity)
+    if cfg.eval.export.path:
+        _export(cfg, entries[name])
     out_dir = ctx.output_dir / "eval"
     out_dir.mkdir(parents=True, exist_ok=True)
     lines, result = [table_header(vs)], {}
