@@ -44,7 +44,14 @@ def constant_velocity_row(cfg) -> str:
     )
 
 
-TARGET = {"raw": "raw waypoints", "ae": "AE latents", "jepa": "JEPA-Traj latents", "walt": "WALT latents"}
+TARGET = {
+    "raw": "raw waypoints",
+    "ae": "AE latents",
+    "jepa": "JEPA-Traj latents",
+    "repa": "raw + REPA-Traj (0.1)",
+    "walt": "WALT latents",
+    "blind": "raw, tokens deranged",
+}
 
 
 def main() -> None:
@@ -62,7 +69,7 @@ def main() -> None:
             continue
         m = json.loads((entry.path / "metrics.json").read_text())
         v, scenes, steps = m["val"], m["val_scenes"], m["sampling_steps"]
-        what = {"repa": "raw + REPA-Traj (0.1)", "blind": "raw, tokens deranged"}.get(experiment, TARGET[experiment])
+        what = TARGET[experiment]
         rows.append(
             f"| {experiment} | {what} | {v['ade']:.3f} | {v['fde']:.3f} | "
             + " | ".join(f"{v[f'l2_{s}s']:.3f}" for s in (1, 2, 3, 4))
