@@ -60,9 +60,11 @@ def main() -> None:
     med = {k: statistics.median(v) for k, v in times.items()}
     rows = [f"| scoring, {k} | {n / med[k]:.1f} | {1e3 * med[k] / n:.1f} |" for k in ("v1", "v2", "both")]
     rows.append(f"| PDM-Closed reference (15 proposals) | {n / ref_s:.1f} | {1e3 * ref_s / n:.1f} |")
+    command = f"python experiments/benchmarks/pdm_score_throughput.py --scenes {args.scenes} --repeats {args.repeats}"
+    command = " ".join([command, *args.overrides])
     text = f"""# PDM score throughput (embedded world, split {cfg.eval.split})
 
-Command: `python experiments/benchmarks/pdm_score_throughput.py --scenes {args.scenes} --repeats {args.repeats} {" ".join(args.overrides)}`
+Command: `{command}`
 
 Machine: {describe()}.
 
