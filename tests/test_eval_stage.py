@@ -19,7 +19,7 @@ from hydra.utils import instantiate
 
 from walt._conf import config_dir
 from walt.eval.split import BatchScorer, metric_cache_paths
-from walt.stages.reference import load_references
+from walt.stages.reference import load_references, split_metric_cache
 from walt.tasks.planner import LatentPlanner
 
 from helpers import walt_train
@@ -53,7 +53,7 @@ def test_the_chain_scores_the_planner_and_the_baselines(raw_run):
     entries = _summaries(raw_run)
     assert {"raw", "human", "constant_velocity"} <= set(entries)
     cfg = _cfg(raw_run, "experiment=raw")
-    n_scenes = len(metric_cache_paths(cfg.eval.metric_cache))
+    n_scenes = len(metric_cache_paths(split_metric_cache(cfg)))
     for name in ("raw", "human", "constant_velocity"):
         (entry,) = entries[name]
         summary = json.loads((entry / "summary.json").read_text())
@@ -103,7 +103,7 @@ def test_the_planners_test_step_reports_the_stages_scores(raw_run):
     task = LatentPlanner.load_from_checkpoint(
         planner_entry(cfg.paths.store, cfg).path / "checkpoints" / "last.ckpt", map_location="cpu"
     )
-    task.attach_scorer(BatchScorer(metric_cache_paths(cfg.eval.metric_cache), load_references(cfg)))
+    task.attach_scorer(BatchScorer(metric_cache_paths(split_metric_cache(cfg)), load_references(cfg)))
     dm = instantiate(cfg.data, progress=False, batch_size=8)
     dm.setup()
     trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False)

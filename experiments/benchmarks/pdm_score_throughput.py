@@ -21,7 +21,7 @@ from hydra import compose, initialize_config_dir
 
 from walt._conf import config_dir
 from walt.eval.split import _reference_chunk, available_workers, metric_cache_paths, score_split
-from walt.stages.reference import build_references, load_references
+from walt.stages.reference import build_references, load_references, split_metric_cache
 from walt.utils.machine import describe
 
 
@@ -38,7 +38,7 @@ def main() -> None:
         cfg = compose("train", overrides=list(args.overrides))
     build_references(cfg)
     refs = load_references(cfg)
-    paths = metric_cache_paths(cfg.eval.metric_cache)
+    paths = metric_cache_paths(split_metric_cache(cfg))
     subset = dict(sorted(paths.items())[: args.scenes])
     n = len(subset)
     times = {v: [] for v in ("v1", "v2", "both")}

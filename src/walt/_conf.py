@@ -29,6 +29,13 @@ def _world_dir(*, _root_) -> str:
     return str(world_entry(_root_.paths.store, _root_.world).path)
 
 
+def _world_path(sub: str, *, _root_) -> str | None:
+    """``<embedded world's store entry>/<sub>``; ``None`` for real logs (nothing generated)."""
+    if _root_.world.kind != "embedded":
+        return None
+    return str(Path(_world_dir(_root_=_root_)) / sub)
+
+
 def _tokens_dir(*, _root_) -> str:
     from walt.stages.tokens import token_store_path
 
@@ -54,6 +61,7 @@ def register_resolvers() -> None:
     OmegaConf.register_new_resolver("walt_stages", _stage_help, replace=True)
     OmegaConf.register_new_resolver("walt_cwd", os.getcwd, replace=True)
     OmegaConf.register_new_resolver("walt_world", _world_dir, replace=True)
+    OmegaConf.register_new_resolver("walt_world_path", _world_path, replace=True)
     OmegaConf.register_new_resolver("walt_tokens", _tokens_dir, replace=True)
     OmegaConf.register_new_resolver("walt_world_model_hash", _world_model_hash, replace=True)
 

@@ -14,7 +14,12 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from walt.eval.predictions import load_predictions
-from walt.stages.reference import SCORER_VERSION, build_references, load_references
+from walt.stages.reference import (
+    SCORER_VERSION,
+    build_references,
+    load_references,
+    split_metric_cache,
+)
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import StageEntry, StageStore
 from walt.utils.io import atomic_write_json, atomic_write_pickle, atomic_write_text
@@ -113,7 +118,7 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
     entry = StageStore(cfg.paths.store).entry("eval", _eval_key(cfg) | {"agent": name}, identity)
     if entry.is_complete():
         return entry
-    paths = metric_cache_paths(cfg.eval.metric_cache)
+    paths = metric_cache_paths(split_metric_cache(cfg))
     refs = load_references(cfg)
     vs = versions(cfg)
     with entry.build() as work:

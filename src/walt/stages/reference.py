@@ -21,6 +21,20 @@ SCORER_VERSION = "walt-pdm-1 (navsim v1.1 PDMS, v2.2 EPDMS)"  # bump when the sc
 REFERENCE_VERSION = 1  # bump when PDM-Closed's proposals change
 
 
+def split_metric_cache(cfg: DictConfig) -> Path:
+    """The scored split's metric-cache folder, ``<eval.metric_cache>/<eval.split>``."""
+    if not cfg.eval.metric_cache:
+        raise ValueError(
+            f"world.kind={cfg.world.kind} has no metric cache: set eval.metric_cache to a walt-format metric cache "
+            "(<root>/<split>/<log>/unknown/<token>/metric_cache.pkl) to score plans"
+        )
+    return Path(str(cfg.eval.metric_cache)) / str(cfg.eval.split)
+
+
+def has_metric_cache(cfg: DictConfig) -> bool:
+    return OmegaConf.select(cfg, "eval.metric_cache") is not None
+
+
 def reference_entry(cfg: DictConfig) -> StageEntry:
     key = {"split": str(cfg.eval.split), "scorer": SCORER_VERSION, "reference": REFERENCE_VERSION}
     inputs = {"world": world_entry(cfg.paths.store, cfg.world).hash} if cfg.world.kind == "embedded" else {}
@@ -47,7 +61,7 @@ def build_references(cfg: DictConfig) -> StageEntry:
     entry = reference_entry(cfg)
     if entry.is_complete():
         return entry
-    paths = metric_cache_paths(cfg.eval.metric_cache)
+    paths = metric_cache_paths(split_metric_cache(cfg))
     maps = Path(cfg.eval.maps) if cfg.eval.maps else None
     with entry.build() as work:
         refs = compute_references(
@@ -75,7 +89,7 @@ def build_references(cfg: DictConfig) -> StageEntry:
     "reference",
     help="PDM-Closed reference per scored scene (IDM proposals from the present only), beside the metric cache",
     order=65,
-    applies=lambda cfg: OmegaConf.select(cfg, "eval") is not None,
+    applies=has_metric_cache,
 )
 def run_reference(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     entry = build_references(cfg)
