@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import pickle
 import shutil
 import subprocess
@@ -113,3 +114,36 @@ def test_the_planners_test_step_reports_the_stages_scores(raw_run):
     for key in ("v1_pdms", "v2_epdms", "v1_nc", "v2_ec"):
         assert result[f"test/{key}"] == pytest.approx(stage[key], abs=1e-5), key
     assert result["test/scenes"] == stage["scenes"] and not math.isnan(result["test/v2_ec"])
+
+
+def _default_human_summary() -> dict | None:
+    """The human's eval summary on the default world's test split, where a run has made one."""
+    root = Path(os.environ.get("WALT_HOME", Path.cwd() / "walt-outputs"))
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        cfg = compose("train", overrides=[f"paths.root={root}", "scale=default"])
+    store = root / "store" / "eval"
+    for summary in sorted(store.glob("*/summary.json")) if store.is_dir() else []:
+        s = json.loads(summary.read_text())
+        if s.get("agent") == "human" and s["stage_hashes"].get("world") == _world_hash(cfg):
+            return s
+    return None
+
+
+def _world_hash(cfg) -> str:
+    from walt.stages.world import world_entry
+
+    return world_entry(cfg.paths.store, cfg.world).hash
+
+
+@pytest.mark.parametrize("metric", ["v1_nc", "v1_ddc", "v2_tlc", "v1_dac"])
+def test_the_human_is_a_good_expert_on_the_default_test_split(metric):
+    """Asserted where a default run has scored the human (``$WALT_HOME``, else ./walt-outputs)."""
+    summary = _default_human_summary()
+    if summary is None:
+        pytest.skip("no default-scale run here: walt-train experiment=raw (or walt-eval) scores the human")
+    if metric == "v1_dac" and summary[metric] < 0.99:
+        pytest.xfail(
+            "known: 97.0% on the default test split; navsim's tracker starts at zero steering, and in the world's "
+            "tight junction turns the tracked expert's front corner leaves the lane-wide exit road by centimetres"
+        )
+    assert summary[metric] >= 0.99
