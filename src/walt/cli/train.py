@@ -9,7 +9,7 @@ from typing import Any
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from walt import __version__
 from walt._conf import config_dir
@@ -29,9 +29,22 @@ def _single_log_output() -> None:
         logger.propagate = True
 
 
+def _refuse_popen_ddp_in_multirun(cfg: DictConfig) -> None:
+    from hydra.types import RunMode
+
+    strategy = str(OmegaConf.select(cfg, "trainer.strategy", default=""))
+    if HydraConfig.get().mode == RunMode.MULTIRUN and strategy == "ddp":
+        raise ValueError(
+            "trainer.strategy=ddp starts one process per GPU by re-running the command line, which a Hydra "
+            "multirun cannot do; use trainer=ddp_cpu / strategy=ddp_spawn for a local sweep, or a submitit "
+            "launcher (hydra/launcher=submitit_slurm) that starts each job with its own ranks"
+        )
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
-    """Run the stages ``cfg.stage`` names; returns ``{stage: result}`` and writes ``stages.json``."""
+    """Run the stages ``cfg.stage`` names; returns ``{stage: result}``, writes ``stages.json`` and ``results.json``."""
     _single_log_output()
+    _refuse_popen_ddp_in_multirun(cfg)
     plan = stage_plan(cfg)
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     ctx = StageContext(store=StageStore(cfg.paths.store), output_dir=output_dir)
@@ -43,6 +56,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         timings[stage.name] = round(time.perf_counter() - started, 3)
     record = {"walt_version": __version__, "stages": ctx.results, "seconds": timings}
     atomic_write_json(output_dir / "stages.json", record)
+    if {"planner", "eval"} & set(ctx.results):
+        from walt.stages.results import collect
+
+        atomic_write_json(output_dir / "results.json", collect(cfg, ctx.results, timings))
+        log.info("results: %s", output_dir / "results.json")
     return ctx.results
 
 

@@ -1,0 +1,195 @@
+"""``walt-report <sweep dir>``: the paper's tables from a sweep's ``results.json`` files.
+
+Table 3 (NAVSIM v1.1: NC, DAC, EP, TTC, C, PDMS) and Table 2 (v2.2: NC, DAC, DDC, TLC, EP, TTC,
+LK, HC, EC, EPDMS) as mean ± std over seeds with the number of seeds; each variant's paired
+difference to ``raw`` (same seed, same scene) with a 95% interval from a bootstrap that resamples
+whole logs; the human and constant-velocity rows; the FLOPs table. Printed and written to
+``<dir>/report.md`` (or ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ORDER = ("raw", "ae", "jepa", "repa", "walt", "blind")
+V1 = (("NC", "nc"), ("DAC", "dac"), ("EP", "ep"), ("TTC", "ttc"), ("C", "c"), ("PDMS", "pdms"))
+V2 = (
+    ("NC", "nc"),
+    ("DAC", "dac"),
+    ("DDC", "ddc"),
+    ("TLC", "tlc"),
+    ("EP", "ep"),
+    ("TTC", "ttc"),
+    ("LK", "lk"),
+    ("HC", "hc"),
+    ("EC", "ec"),
+    ("EPDMS", "epdms"),
+)
+
+
+def find_results(root: Path) -> list[dict]:
+    runs = []
+    for path in sorted(root.rglob("results.json")):
+        r = json.loads(path.read_text())
+        if "pdms" in r and r.get("experiment"):
+            r["_path"] = str(path)
+            runs.append(r)
+    if not runs:
+        raise SystemExit(f"{root}: no results.json with scores below it (run walt-train -m experiment=... first)")
+    return runs
+
+
+def _latest_per_key(runs: list[dict]) -> dict[tuple[str, int], dict]:
+    """One run per (experiment, seed): a rerun of the same configuration replaces an earlier one."""
+    out = {}
+    for r in sorted(runs, key=lambda r: r["_path"]):
+        out[(r["experiment"], int(r["seeds"]["seed"]))] = r
+    return out
+
+
+def _fmt(values: list[float]) -> str:
+    v = 100 * np.asarray(values, dtype=np.float64)
+    return f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else f"{v.mean():.1f}"
+
+
+def _scenes(run: dict) -> dict[str, dict]:
+    store = Path(run["config"]["paths"]["store"])
+    path = store / "eval" / run["stage_hashes"]["eval"] / "scenes.csv"
+    with open(path) as f:
+        return {row["token"]: row for row in csv.DictReader(f)}
+
+
+def paired_difference(
+    runs: dict[tuple[str, int], dict], variant: str, column: str, n_boot: int, seed: int
+) -> tuple[float, float, float, int] | None:
+    """Mean (variant - raw) over (seed, scene) pairs and a 95% bootstrap interval resampling logs."""
+    diffs, logs = [], []
+    seeds = sorted(s for (e, s) in runs if e == variant and ("raw", s) in runs)
+    for s in seeds:
+        a, b = _scenes(runs[(variant, s)]), _scenes(runs[("raw", s)])
+        for token, row in a.items():
+            if token in b:
+                diffs.append(float(row[column]) - float(b[token][column]))
+                logs.append(row["log_name"])
+    if not diffs:
+        return None
+    diffs, logs = np.asarray(diffs), np.asarray(logs)
+    names, inverse = np.unique(logs, return_inverse=True)
+    sums = np.bincount(inverse, weights=diffs, minlength=len(names))
+    counts = np.bincount(inverse, minlength=len(names))
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, len(names), size=(n_boot, len(names)))
+    boot = sums[draws].sum(1) / counts[draws].sum(1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return float(diffs.mean()), float(lo), float(hi), len(seeds)
+
+
+def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
+    runs = _latest_per_key(find_results(root))
+    experiments = [e for e in ORDER if any(k[0] == e for k in runs)] + sorted({e for e, _ in runs} - set(ORDER))
+    by_exp = defaultdict(list)
+    for (e, _), r in sorted(runs.items()):
+        by_exp[e].append(r)
+    lines = [f"# walt report: {root}", ""]
+    n_scenes = sorted({r["eval"]["scenes"] for r in runs.values()})
+    lines += [
+        f"{len(runs)} runs; scored split {sorted({r['eval']['split'] for r in runs.values()})}, "
+        f"{n_scenes} scenes; scores in %, mean ± std over seeds (n = number of seeds).",
+        "",
+    ]
+    for title, key, cols in (
+        ("Table 3 — NAVSIM v1.1 (PDMS)", "pdms", V1),
+        ("Table 2 — NAVSIM v2.2 (EPDMS, one-stage)", "epdms", V2),
+    ):
+        lines += [f"## {title}", "", "| variant | n | " + " | ".join(c for c, _ in cols) + " |"]
+        lines.append("|---|---:|" + "---:|" * len(cols))
+        for e in experiments:
+            rs = by_exp[e]
+            lines.append(f"| {e} | {len(rs)} | " + " | ".join(_fmt([r[key][k] for r in rs]) for _, k in cols) + " |")
+        for base in ("human", "constant_velocity"):  # the same for every run of a world
+            scores = next((r["baselines"][base][key] for r in runs.values() if base in r.get("baselines", {})), None)
+            if scores:
+                lines.append(f"| {base} | – | " + " | ".join(f"{100 * scores[k]:.1f}" for _, k in cols) + " |")
+        lines.append("")
+    lines += [
+        "## Paired difference to raw (same seed, same scene)",
+        "",
+        f"Mean over (seed, scene) pairs, in points; 95% interval from a bootstrap over logs ({n_boot} resamples).",
+        "",
+        "| variant | seeds | Δ PDMS | 95% CI | Δ EPDMS | 95% CI |",
+        "|---|---:|---:|---|---:|---|",
+    ]
+    for e in experiments:
+        if e == "raw":
+            continue
+        d1 = paired_difference(runs, e, "v1_pdms", n_boot, seed)
+        d2 = paired_difference(runs, e, "v2_epdms", n_boot, seed)
+        if d1 is None:
+            lines.append(f"| {e} | 0 | (no raw run of the same seed) | | | |")
+            continue
+        lines.append(
+            f"| {e} | {d1[3]} | {100 * d1[0]:+.2f} | [{100 * d1[1]:+.2f}, {100 * d1[2]:+.2f}] | "
+            f"{100 * d2[0]:+.2f} | [{100 * d2[1]:+.2f}, {100 * d2[2]:+.2f}] |"
+        )
+    lines += [
+        "",
+        "## FLOPs per sample and denoising step (trajectory head, world model excluded)",
+        "",
+        "| planner | raw step (MFLOPs) | latent step | decoder | latent + decoder | reduction |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    seen = set()
+    for r in runs.values():
+        f = r.get("flops")
+        if not f:
+            continue
+        key = (f["raw_step"], f["latent_step"], f["decoder"])
+        if key in seen:
+            continue
+        seen.add(key)
+        shape = r["config"]["planner"]["model"]
+        lines.append(
+            f"| H {shape['hidden']}, {shape['dual_blocks']}+{shape['single_blocks']} blocks, "
+            f"{r['planner'].get('condition_tokens', '?')} condition tokens | {f['raw_step'] / 1e6:.2f} | "
+            f"{f['latent_step'] / 1e6:.2f} | {f['decoder'] / 1e6:.2f} | {f['latent_step_with_decoder'] / 1e6:.2f} | "
+            f"{100 * f['reduction']:.1f}% |"
+        )
+    raw, blind = by_exp.get("raw"), by_exp.get("blind")
+    if raw and blind:
+        gap = 100 * (np.mean([r["pdms"]["pdms"] for r in raw]) - np.mean([r["pdms"]["pdms"] for r in blind]))
+        if gap > 0:
+            verdict = f"raw beats blind by {gap:.1f} PDMS points: the world-model tokens inform the plans here."
+        else:
+            verdict = (
+                f"raw does not beat blind ({gap:+.1f} PDMS points): the world-model tokens are not used, "
+                "so this world (or this scale) does not test WALT's premise."
+            )
+        lines += ["", verdict]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("root", help="a sweep directory (or any folder with results.json files below it)")
+    parser.add_argument("--out", help="where to write the markdown (default <root>/report.md)")
+    parser.add_argument("--bootstrap", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    root = Path(args.root)
+    text = report(root, args.bootstrap, args.seed)
+    out = Path(args.out) if args.out else root / "report.md"
+    from walt.utils.io import atomic_write_text
+
+    atomic_write_text(out, text)
+    print(text)
+    print(f"written to {out}")
+
+
+if __name__ == "__main__":
+    main()

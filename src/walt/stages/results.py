@@ -1,0 +1,95 @@
+"""``results.json`` of a run: scores, open-loop errors, FLOPs, stage times and hashes, config, versions."""
+
+from __future__ import annotations
+
+import json
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as package_version
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+PACKAGES = ("walt", "torch", "lightning", "hydra-core", "omegaconf", "torchmetrics", "numpy", "scipy", "shapely")
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for p in PACKAGES:
+        try:
+            out[p] = package_version(p)
+        except PackageNotFoundError:
+            out[p] = "not installed"
+    return out
+
+
+def planner_flops(planner_path: str | Path, tokenizer: dict | None = None) -> dict[str, float] | None:
+    """FLOPs per sample and denoising step of the run's planner shape, raw vs. latent (meta device);
+    the latent side uses the planner's tokenizer, else ``tokenizer`` (the run's Stage 1 config)."""
+    import torch
+
+    from walt.analysis.flops import head_flops
+    from walt.models.tokenizer import TokenizerConfig
+
+    ckpt = Path(planner_path) / "checkpoints" / "last.ckpt"
+    if not ckpt.is_file():
+        return None
+    hp = torch.load(ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]
+    model = dict(hp["model"])
+    grid = model.get("cond_grid")
+    tokens = int(grid[0] * grid[1]) if grid else int(model.get("cond_tokens", 1))
+    tok = TokenizerConfig(**(hp.get("tokenizer") or tokenizer or {}))
+    f = head_flops(model, tokens, int(model["cond_channels"]), tuple(grid) if grid else None, tok)
+    steps = int((hp.get("flow") or {}).get("steps", 10))
+    raw_plan, latent_plan = f.rollout(steps)
+    return {
+        "raw_step": f.raw_step,
+        "latent_step": f.latent_step,
+        "decoder": f.decoder,
+        "latent_step_with_decoder": f.latent_step_with_decoder,
+        "reduction": f.reduction,
+        "sampling_steps": steps,
+        "raw_plan": raw_plan,
+        "latent_plan": latent_plan,
+    }
+
+
+def collect(cfg: DictConfig, results: dict[str, dict], seconds: dict[str, float]) -> dict[str, Any]:
+    """What a run produced, from the stages' results (a stage that did not run leaves its part out)."""
+    name = OmegaConf.select(cfg, "experiment_name")
+    out: dict[str, Any] = {
+        "experiment": name,
+        "seeds": {"seed": int(cfg.seed), "world": int(cfg.world.seed), "world_model": int(cfg.world_model.seed)},
+        "stage_seconds": seconds,
+        "stage_hashes": {s: r["hash"] for s, r in results.items() if isinstance(r, dict) and "hash" in r},
+    }
+    planner = results.get("planner")
+    if planner and "path" in planner:
+        metrics = json.loads((Path(planner["path"]) / "metrics.json").read_text())
+        out["open_loop"] = {"val": metrics.get("val", {})}
+        out["planner"] = {
+            k: metrics[k] for k in ("target", "repa", "blind", "parameters", "condition_tokens") if k in metrics
+        }
+        from walt.utils.config import plain
+
+        out["flops"] = planner_flops(planner["path"], plain(cfg.tokenizer.model))
+    evaluation = results.get("eval")
+    if evaluation:
+        agent = name if name in evaluation else next(iter(evaluation))
+        scores = evaluation[agent]
+        out["pdms"] = {k[3:]: v for k, v in scores.items() if k.startswith("v1_")}
+        out["epdms"] = {k[3:]: v for k, v in scores.items() if k.startswith("v2_")}
+        summary = json.loads((Path(scores["path"]) / "summary.json").read_text())
+        out["eval"] = {k: summary[k] for k in ("split", "scenes", "semantics", "token_list_hash", "human_filter")}
+        out["stage_hashes"] |= {"eval": Path(scores["path"]).name}
+        out["baselines"] = {
+            b: {
+                "pdms": {k[3:]: v for k, v in s.items() if k.startswith("v1_")},
+                "epdms": {k[3:]: v for k, v in s.items() if k.startswith("v2_")},
+            }
+            for b, s in evaluation.items()
+            if b != agent
+        }
+    out["config"] = OmegaConf.to_container(cfg, resolve=True)
+    out["packages"] = _versions()
+    return out
