@@ -34,11 +34,8 @@ format: install  ## ruff format + autofix
 	$(BIN)/ruff format src tests experiments
 	$(BIN)/ruff check --fix src tests experiments
 
-run: install  ## the main job on the embedded default (completed once the evaluation lands)
-	@echo "make run: PDM scoring (the evaluation) is not part of walt yet, so there is no main job to run."
-	@echo "What runs today is the chain up to Stage 2 (world, world model, tokens, tokenizer, planner):"
-	@echo "  $(BIN)/walt-train experiment=walt"
-	@exit 2
+run: install  ## set up and run the main job on the embedded default (experiment=walt); prints where results are
+	$(BIN)/walt-train experiment=walt $(RUN_ARGS)
 
 clean:  ## remove the venv and caches (not walt-outputs/)
 	rm -rf $(VENV) .pytest_cache .ruff_cache build dist

@@ -14,6 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 from walt import __version__
 from walt._conf import config_dir
 from walt.stages import StageContext, StageStore, stage_plan
+from walt.stages.preflight import check
 from walt.utils.io import atomic_write_json
 
 log = logging.getLogger("walt")
@@ -41,10 +42,35 @@ def _refuse_popen_ddp_in_multirun(cfg: DictConfig) -> None:
         )
 
 
+def _headline(cfg: DictConfig, results: dict, output_dir: Path) -> None:
+    """Where everything is, and the scores, at the end of a run."""
+    lines = [f"walt run finished: {output_dir}", f"  results      {output_dir / 'results.json'}"]
+    if "planner" in results["stage_hashes"]:
+        lines.append(
+            f"  checkpoints  {Path(cfg.paths.store) / 'planner' / results['stage_hashes']['planner'] / 'checkpoints'}"
+        )
+    lines.append(f"  tensorboard  tensorboard --logdir {cfg.paths.log_dir}")
+    if "pdms" in results:
+        lines.append(f"  scores table {output_dir / 'eval' / 'table.md'}")
+        p, e = results["pdms"], results["epdms"]
+        lines.append(
+            f"  {results['experiment'] or 'planner'}: PDMS {100 * p['pdms']:.1f} (NC {100 * p['nc']:.1f}, DAC "
+            f"{100 * p['dac']:.1f}, EP {100 * p['ep']:.1f}, TTC {100 * p['ttc']:.1f}, C {100 * p['c']:.1f}), "
+            f"EPDMS {100 * e['epdms']:.1f} on {results['eval']['scenes']} {results['eval']['split']} scenes"
+        )
+        for name, b in results.get("baselines", {}).items():
+            lines.append(f"  {name}: PDMS {100 * b['pdms']['pdms']:.1f}, EPDMS {100 * b['epdms']['epdms']:.1f}")
+    if "open_loop" in results and results["open_loop"].get("val"):
+        v = results["open_loop"]["val"]
+        lines.append(f"  val open loop: ADE {v['ade']:.3f} m, FDE {v['fde']:.3f} m")
+    print("\n".join(lines), flush=True)
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run the stages ``cfg.stage`` names; returns ``{stage: result}``, writes ``stages.json`` and ``results.json``."""
     _single_log_output()
     _refuse_popen_ddp_in_multirun(cfg)
+    check(cfg)
     plan = stage_plan(cfg)
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     ctx = StageContext(store=StageStore(cfg.paths.store), output_dir=output_dir)
@@ -59,8 +85,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if {"planner", "eval"} & set(ctx.results):
         from walt.stages.results import collect
 
-        atomic_write_json(output_dir / "results.json", collect(cfg, ctx.results, timings))
+        results = collect(cfg, ctx.results, timings)
+        atomic_write_json(output_dir / "results.json", results)
         log.info("results: %s", output_dir / "results.json")
+        _headline(cfg, results, output_dir)
     return ctx.results
 
 

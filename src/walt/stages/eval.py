@@ -165,6 +165,17 @@ def _export(cfg: DictConfig, entry: StageEntry) -> None:
     )
 
 
+def _to_tensorboard(logdir: Path, result: dict, table: str, step: int) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(logdir)) as writer:
+        for agent, scores in result.items():
+            for key, value in scores.items():
+                if key.startswith(("v1_", "v2_")) and isinstance(value, float) and value == value:
+                    writer.add_scalar(f"{agent}/{key}", value, step)
+        writer.add_text("pdm_scores", table, step)
+
+
 @register_stage(
     "eval",
     help="score plans with NAVSIM's PDMS (v1.1) and EPDMS (v2.2): per-scene CSV, summary, table row",
@@ -196,5 +207,6 @@ def run_eval(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
         result[n] = {k: summary[k] for k in summary if k.startswith(("v1_", "v2_"))} | {"path": str(entry.path)}
     table = "\n".join(lines) + "\n"
     atomic_write_text(out_dir / "table.md", table)
+    _to_tensorboard(ctx.output_dir / "tb" / f"eval_{name}", result, table, int(cfg.seed))
     log.info("PDM scores on %s (%%):\n%s", cfg.eval.split, table)
     return result

@@ -27,6 +27,12 @@ from walt.utils.io import atomic_write_json
 MANIFEST = "stage.json"
 
 
+def secondary_rank() -> bool:
+    """True in a DDP process other than global rank 0 that its launcher started with the same command
+    (Lightning's ``ddp`` launcher, torchrun, SLURM); such a process never builds or finalises an entry."""
+    return any(int(os.environ.get(k, "0") or 0) > 0 for k in ("RANK", "LOCAL_RANK", "NODE_RANK"))
+
+
 class StageEntry:
     """One keyed output folder of a stage."""
 
@@ -54,6 +60,10 @@ class StageEntry:
         On an exception it is left in place for the next attempt.
         """
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        if secondary_rank():  # a DDP rank started by its launcher: rank 0 holds the lock and finalises
+            self.partial_path.mkdir(parents=True, exist_ok=True)
+            yield self.partial_path
+            return
         with open(self._lock_path, "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             try:

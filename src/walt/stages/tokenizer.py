@@ -112,6 +112,8 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
     last = work / "checkpoints" / "last.ckpt"
     started = time.perf_counter()
     trainer.fit(task, datamodule, ckpt_path=str(last) if last.is_file() else None)
+    if not trainer.is_global_zero:  # DDP ranks > 0 started by the launcher stop here
+        return {}
     seconds = time.perf_counter() - started
     final = type(task).load_from_checkpoint(last, map_location="cpu")  # the last epoch (constant lr, no selection)
     save_tokenizer(work / "tokenizer.pt", final.tokenizer, {"objective": t.objective})

@@ -103,6 +103,8 @@ def _train(cfg: DictConfig, bev_dir: Path, work: Path, output_dir: Path) -> dict
     last = work / "checkpoints" / "last.ckpt"
     started = time.perf_counter()
     trainer.fit(task, data, ckpt_path=str(last) if last.is_file() else None)
+    if not trainer.is_global_zero:  # DDP ranks > 0 started by the launcher stop here
+        return {}
     best = WorldModelPretraining.load_from_checkpoint(ckpt.best_model_path, map_location="cpu")
     save_encoder(work / "encoder.pt", best.net.encoder)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}

@@ -1,0 +1,175 @@
+"""The whole pipeline from the command line: every experiment, results.json, early failures, DDP,
+resume, sweeps with walt-report, and stage reuse (tiny scale, one shared tiny world)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from walt._conf import config_dir
+
+from helpers import walt_train
+
+EXPERIMENTS = ("raw", "ae", "jepa", "repa", "walt", "blind")
+EXE = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
+REPORT = shutil.which("walt-report") or str(Path(sys.executable).parent / "walt-report")
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.getbasetemp() / "stage1"  # the tiny world shared with the other CLI tests
+    root.mkdir(exist_ok=True)
+    return root
+
+
+def _latest_results(root: Path) -> dict:
+    runs = sorted((root / "walt-outputs" / "logs" / "all" / "runs").glob("*/results.json"))
+    return json.loads(runs[-1].read_text())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_runs_end_to_end_and_writes_results(root, experiment):
+    walt_train(root, f"experiment={experiment}", "eval.progress=false")
+    r = _latest_results(root)
+    assert r["experiment"] == experiment and r["seeds"] == {"seed": 0, "world": 0, "world_model": 0}
+    for key in ("pdms", "epdms", "open_loop", "flops", "stage_seconds", "stage_hashes", "config", "packages"):
+        assert r[key], key
+    assert 0 <= r["pdms"]["pdms"] <= 1 and 0 <= r["epdms"]["epdms"] <= 1 and r["open_loop"]["val"]["ade"] > 0
+    assert r["flops"]["raw_step"] > 0 and {"human", "constant_velocity"} <= set(r["baselines"])
+    stages = {"world", "world_model", "tokens", "planner", "reference", "eval"}
+    assert stages <= set(r["stage_hashes"]) and (experiment == "raw" or experiment == "blind") != (
+        "tokenizer" in r["stage_hashes"]
+    )
+    assert r["config"]["experiment_name"] == experiment
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["experiment=nope"], "Could not find 'experiment/nope'"),
+        (["experiment=repa", "tokenizer.model.num_tokens=3"], "not divisible"),
+        (["experiment=walt", "planner.model.cond_pool=[3,3]"], "does not divide the world model"),
+        (["experiment=raw", "planner.repa.weight=0.1"], "JEPA-Traj tokenizer"),
+        (["experiment=walt", "eval.version=v3"], "expected v1, v2 or both"),
+    ],
+)
+def test_bad_combinations_fail_before_any_work(tmp_path, overrides, message):
+    out = subprocess.run([EXE, *overrides, "scale=tiny"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0 and message in out.stderr + out.stdout
+    assert not (tmp_path / "walt-outputs" / "store").exists()  # nothing was built
+
+
+def test_a_multirun_with_popen_ddp_is_refused(tmp_path):
+    out = subprocess.run(
+        [EXE, "-m", "experiment=raw", "seed=0,1", "trainer=ddp", "scale=tiny"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode != 0 and "ddp_spawn" in out.stderr + out.stdout
+
+
+@pytest.mark.slow
+def test_a_second_run_trains_nothing(root):
+    walt_train(root, "experiment=raw", "eval.progress=false")
+    store = root / "walt-outputs" / "store"
+    before = {p: p.stat().st_mtime_ns for p in store.glob("*/*/stage.json")}
+    first = _latest_results(root)
+    walt_train(root, "experiment=raw", "eval.progress=false")
+    after = {p: p.stat().st_mtime_ns for p in store.glob("*/*/stage.json")}
+    second = _latest_results(root)
+    assert after == before  # no entry built or rebuilt
+    assert second["pdms"] == first["pdms"] and second["stage_hashes"] == first["stage_hashes"]
+    assert second["stage_seconds"]["planner"] < 5.0
+
+
+@pytest.mark.slow
+def test_a_sweep_and_walt_report(root):
+    sweep = root / "sweep"
+    cmd = [EXE, "-m", "experiment=raw,blind", "seed=0,1", "scale=tiny", f"hydra.sweep.dir={sweep}"]
+    cmd += ["trainer.enable_progress_bar=false", "eval.progress=false", "data.progress=false"]
+    out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert len(list(sweep.glob("*/results.json"))) == 4
+    out = subprocess.run([REPORT, str(sweep), "--bootstrap", "200"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    text = (sweep / "report.md").read_text()
+    assert "Table 3" in text and "Table 2" in text and "| raw | 2 |" in text and "| blind | 2 |" in text
+    assert "| human |" in text and "Paired difference to raw" in text and "| blind | 2 | " in text.split("Paired")[1]
+
+
+def _cfg(root: Path, *overrides: str):
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        return compose("train", overrides=[f"paths.root={root / 'walt-outputs'}", "scale=tiny", *overrides])
+
+
+class StopAfterFirstEpoch(L.Callback):
+    def on_train_epoch_end(self, trainer, pl_module):
+        trainer.should_stop = True  # after the epoch's checkpoint, like a job killed at that boundary
+
+
+@pytest.mark.slow
+def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
+    """Checkpoints carry optimiser, scheduler and loop state; the draws are keyed, so no RNG state is needed."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from walt.stages.planner import build_planner
+
+    walt_train(root, "experiment=raw", "eval.progress=false")  # the tiny world and tokens
+    cfg = _cfg(root, "experiment=raw")
+    dm = instantiate(cfg.data, batch_size=16, progress=False)
+    dm.setup()
+
+    def fit(dirpath: Path, callbacks=(), ckpt=None):
+        torch.manual_seed(0)
+        task = build_planner(cfg, dm.token_source.token_shape[-1], dm.token_source.grid, None)
+        trainer = L.Trainer(
+            accelerator="cpu",
+            max_epochs=3,
+            logger=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            num_sanity_val_steps=0,
+            limit_val_batches=0,
+            callbacks=[ModelCheckpoint(dirpath=dirpath, save_last=True, save_top_k=0), *callbacks],
+        )
+        trainer.fit(task, dm, ckpt_path=ckpt)
+        return task
+
+    straight = fit(tmp_path / "a")
+    fit(tmp_path / "b", [StopAfterFirstEpoch()])
+    resumed = fit(tmp_path / "b", ckpt=str(tmp_path / "b" / "last.ckpt"))
+    for (name, p), q in zip(straight.net.named_parameters(), resumed.net.parameters(), strict=True):
+        assert torch.allclose(p, q, atol=1e-6), name
+
+
+@pytest.mark.slow
+def test_two_ddp_ranks_give_the_stage_1_losses_of_one(root, tmp_path):
+    """The same global batches and keyed draws: a 2-rank ddp_spawn tokenizer logs the 1-rank losses."""
+    walt_train(root, "experiment=walt", "stage=tokenizer")
+    other = tmp_path / "ddp"
+    for stage in ("world", "bev", "world_model", "tokens", "data"):  # share the tiny world: copy its entries
+        shutil.copytree(root / "walt-outputs" / "store" / stage, other / "walt-outputs" / "store" / stage)
+    walt_train(other, "experiment=walt", "stage=tokenizer", "trainer=ddp_cpu")
+
+    def metrics(r: Path) -> dict:
+        for entry in (r / "walt-outputs" / "store" / "tokenizer").iterdir():
+            m = json.loads((entry / "metrics.json").read_text()) if (entry / "metrics.json").is_file() else {}
+            if m.get("objective") == "walt":
+                return m["metrics"]
+        raise AssertionError("no walt tokenizer")
+
+    one, two = metrics(root), metrics(other)
+    for key in ("train/loss", "train/rec", "train/walt", "val/rec", "val/walt"):
+        assert two[key] == pytest.approx(one[key], rel=1e-4, abs=1e-6), key
