@@ -171,5 +171,5 @@ def test_two_ddp_ranks_give_the_stage_1_losses_of_one(root, tmp_path):
         raise AssertionError("no walt tokenizer")
 
     one, two = metrics(root), metrics(other)
-    for key in ("train/loss", "train/rec", "train/walt", "val/rec", "val/walt"):
+    for key in ("train/loss", "train/rec", "train/walt", "val/rec", "val/walt", "val/ade"):
         assert two[key] == pytest.approx(one[key], rel=1e-4, abs=1e-6), key

@@ -109,8 +109,8 @@ class LatentPlanner(L.LightningModule):
         terms, loss = self.losses(batch)
         n = len(batch["trajectory"])
         for name, value in terms.items():
-            self.log(f"train/{name}", value, batch_size=n)
-        self.log("train/loss", loss, prog_bar=True, batch_size=n)
+            self.log(f"train/{name}", value, sync_dist=True, batch_size=n)  # global-batch means under DDP
+        self.log("train/loss", loss, prog_bar=True, sync_dist=True, batch_size=n)
         return loss
 
     def validation_step(self, batch, batch_idx):
