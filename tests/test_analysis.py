@@ -1,0 +1,46 @@
+"""Representation analysis with known answers: similarity statistics, self-pairs, class means, figures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from walt.analysis.representation import figure, normalized, similarity_stats
+
+CLASSES = ("a", "b", "c")
+
+
+def test_identical_vectors_within_a_class_have_similarity_one():
+    x = np.array([[1.0, 0.0]] * 3 + [[0.0, 2.0]] * 2 + [[-3.0, 0.0]] * 2)
+    y = np.array([0, 0, 0, 1, 1, 2, 2])
+    s = similarity_stats(x, y, CLASSES)
+    assert np.allclose(s.within, 1.0) and len(s.within) == 3 + 1 + 1  # C(3,2) + C(2,2) + C(2,2): no self-pairs
+    assert len(s.between) == 21 - 5
+    assert s.class_means[0, 1] == pytest.approx(0.0) and s.class_means[0, 2] == pytest.approx(-1.0)
+    assert np.allclose(np.diag(s.class_means), 1.0) and s.separation == pytest.approx(1.0 - s.between_mean)
+    assert s.counts.tolist() == [3, 2, 2]
+
+
+def test_self_pairs_are_excluded_and_other_is_left_out():
+    x = np.array([[1.0, 0.0], [0.0, 1.0], [5.0, 5.0]])
+    y = np.array([0, 0, -1])  # the third sample is "other"
+    s = similarity_stats(x, y, CLASSES)
+    assert s.within.tolist() == [0.0]  # only the pair (0, 1); never a sample with itself
+    assert len(s.between) == 0 and s.class_means[0, 0] == pytest.approx(0.0)
+    assert np.isnan(s.class_means[1, 1])  # an empty class
+
+
+def test_normalised_rows():
+    v = normalized(np.array([[[3.0, 4.0]], [[0.0, 0.0]]]))
+    assert np.allclose(v, [[0.6, 0.8], [0.0, 0.0]])
+
+
+def test_the_figure_is_drawn(tmp_path):
+    rng = np.random.default_rng(0)
+    y = np.repeat(np.arange(3), 20)
+    x = rng.normal(size=(60, 8)) + 3 * np.eye(8)[y]
+    fig, stats = figure({"raw": (x, y), "noise": (rng.normal(size=(60, 8)), y)}, CLASSES)
+    path = tmp_path / "fig.png"
+    fig.savefig(path, dpi=60)
+    assert path.stat().st_size > 10_000
+    assert stats["raw"].separation > stats["noise"].separation + 0.3
