@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -44,3 +47,24 @@ def test_the_figure_is_drawn(tmp_path):
     fig.savefig(path, dpi=60)
     assert path.stat().st_size > 10_000
     assert stats["raw"].separation > stats["noise"].separation + 0.3
+
+
+@pytest.mark.slow
+def test_walt_analyze_on_a_tiny_run(tmp_path_factory):
+    import json
+    import subprocess
+
+    from helpers import walt_train
+
+    root = tmp_path_factory.getbasetemp() / "stage1"  # the tiny world shared with the CLI tests
+    root.mkdir(exist_ok=True)
+    walt_train(root, "experiment=walt", "eval.progress=false")
+    logs = root / "walt-outputs" / "logs"
+    exe = Path(sys.executable).parent / "walt-analyze"
+    out = subprocess.run([str(exe), str(logs), "--samples", "100"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    png = logs / "analysis" / "representation.png"
+    assert png.stat().st_size > 10_000 and (logs / "analysis" / "representation.md").read_text().count("|") > 10
+    stats = json.loads((logs / "analysis" / "representation.json").read_text())
+    assert {"raw waypoints", "walt z_sem"} <= set(stats) and stats["samples"] > 10
+    assert any((logs / "analysis" / "tb").iterdir())
