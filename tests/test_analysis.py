@@ -33,6 +33,28 @@ def test_self_pairs_are_excluded_and_other_is_left_out():
     assert np.isnan(s.class_means[1, 1])  # an empty class
 
 
+def test_token_grid_puts_token_ij_where_the_world_models_grid_says():
+    import torch
+
+    from walt.analysis.correspondence import correspondence, token_grid
+    from walt.world_model.model import BevEncoder, WorldModelConfig
+
+    # the world model flattens its (g, g) feature map row-major: token i is cell (i // g, i % g)
+    cfg = WorldModelConfig(width=4, d_model=16, layers=1, heads=2)
+    enc = BevEncoder(cfg).eval()
+    fmap = enc.proj(enc.convs(torch.randn(1, cfg.in_channels, 64, 64)))  # (1, D, 8, 8)
+    tokens = fmap.flatten(2).transpose(1, 2)[0].detach().numpy()  # (64, D), as BevEncoder.forward
+    grid = token_grid(tokens.T, (8, 8))  # (D, 8, 8)
+    assert np.allclose(grid, fmap[0].detach().numpy())
+    assert token_grid(np.arange(64), (8, 8))[2, 3] == 2 * 8 + 3
+    with pytest.raises(ValueError, match="do not fill"):
+        token_grid(np.arange(60), (8, 8))
+    # correspondence: mean over trajectory tokens of the cosine to each world-model token
+    proj = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]])
+    wm = torch.tensor([[[2.0, 0.0], [0.0, -3.0], [1.0, 1.0]]])
+    assert torch.allclose(correspondence(proj, wm), torch.tensor([[0.5, -0.5, 2**0.5 / 2]]))
+
+
 def test_normalised_rows():
     v = normalized(np.array([[[3.0, 4.0]], [[0.0, 0.0]]]))
     assert np.allclose(v, [[0.6, 0.8], [0.0, 0.0]])
@@ -68,3 +90,5 @@ def test_walt_analyze_on_a_tiny_run(tmp_path_factory):
     stats = json.loads((logs / "analysis" / "representation.json").read_text())
     assert {"raw waypoints", "walt z_sem"} <= set(stats) and stats["samples"] > 10
     assert any((logs / "analysis" / "tb").iterdir())
+    for name in ("plans.png", "correspondence.png"):
+        assert (logs / "analysis" / name).stat().st_size > 3_000, name

@@ -92,3 +92,83 @@ def representation_analysis(root: Path, n: int = 1000, seed: int = 0) -> dict:
     except ImportError:  # tensorboard is a dependency; only a broken install lands here
         pass
     return summary
+
+
+def _test_data(config: dict):
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    dm = instantiate(OmegaConf.create(config["data"]), shuffle_tokens=False, progress=False)
+    dm.setup()
+    return dm.dataset("test")
+
+
+def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
+    """Qualitative plans of every variant (several sample seeds) vs. the ground truth on the BEV for
+    braking / straight / turn / curve test scenes, and the WALT correspondence maps of the same scenes.
+    Writes ``<root>/analysis/plans.png`` (and ``correspondence.png`` when a walt run is present)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+    from omegaconf import OmegaConf
+
+    from walt.analysis.correspondence import CASES, bev_image, correspondence, draw_case, pick_cases, token_grid
+    from walt.stages.world_model import bev_entry
+    from walt.tasks.planner import LatentPlanner, REPATrajPlanner
+    from walt.tasks.tokenizer import TokenizerPretraining
+    from walt.world_model.bev import Grid
+    from walt.world_model.bev_cache import BevArrays
+
+    runs = find_runs(root)
+    config = runs[0]["config"]
+    store = Path(config["paths"]["store"])
+    test = _test_data(config)
+    a = test.index.arrays
+    cases = pick_cases(a["behavior"], a["braking"], a["curve"])
+    found = [c for c in CASES if c in cases]
+    idx = [cases[c] for c in found]
+    batch = test.__getitems__(idx)
+    bev = BevArrays(bev_entry(str(store), OmegaConf.create(config)).path, "test")
+    images = [bev_image(BevArrays.unpack(bev.history[i])) for i in idx]
+    raster = Grid(**config["world_model"]["grid"])
+    variants = {}
+    for r in runs:  # one run per experiment (the first found)
+        if r.get("experiment") and "planner" in r["stage_hashes"] and r["experiment"] not in variants:
+            variants[r["experiment"]] = r
+    names = [n for n in ("raw", "ae", "jepa", "repa", "walt", "blind") if n in variants]
+    out = Path(root) / "analysis"
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(len(names), len(idx), figsize=(2.6 * len(idx), 2.8 * len(names)), squeeze=False)
+    walt_maps = None
+    for row, name in enumerate(names):
+        ckpt = store / "planner" / variants[name]["stage_hashes"]["planner"] / "checkpoints" / "last.ckpt"
+        hp = torch.load(ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]
+        task = (REPATrajPlanner if "repa" in hp else LatentPlanner).load_from_checkpoint(ckpt, map_location="cpu")
+        task.eval()
+        plans = [task.plan(batch, sample_seed=s).numpy() for s in sample_seeds]
+        for col, i in enumerate(idx):
+            draw_case(axes[row, col], images[col], None, a["trajectory"][i], [p[col] for p in plans], raster)
+            axes[row, col].set_title(f"{name}: {found[col]}", fontsize=8)
+        if name == "walt" and "tokenizer" in variants[name]["stage_hashes"]:
+            tok_ckpt = store / "tokenizer" / variants[name]["stage_hashes"]["tokenizer"] / "checkpoints" / "last.ckpt"
+            align = TokenizerPretraining.load_from_checkpoint(tok_ckpt, map_location="cpu").alignment
+            with torch.no_grad():
+                z = task.sample(batch, sample_seed=sample_seeds[0]) * task.target.std + task.target.mean  # z_A
+                sem = z[..., : task.target.tokenizer.cfg.sem_channels]
+                values = correspondence(align.projector(sem), batch["wm_tokens"]).numpy()
+            walt_maps = token_grid(values, test.token_source.grid if test.token_source else (8, 8))
+    axes[0, 0].legend(fontsize=6, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(out / "plans.png", dpi=70)
+    written = {"plans": str(out / "plans.png"), "cases": {c: test.index.tokens[cases[c]] for c in cases}}
+    if walt_maps is not None:
+        fig2, axes2 = plt.subplots(1, len(idx), figsize=(2.8 * len(idx), 3.0), squeeze=False)
+        for col, i in enumerate(idx):
+            draw_case(axes2[0, col], images[col], walt_maps[col], a["trajectory"][i], [], raster)
+            axes2[0, col].set_title(f"walt: {found[col]}", fontsize=9)
+        fig2.tight_layout()
+        fig2.savefig(out / "correspondence.png", dpi=70)
+        written["correspondence"] = str(out / "correspondence.png")
+    return written

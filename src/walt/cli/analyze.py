@@ -12,7 +12,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=1000, help="test scenes for the representation analysis")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    from walt.analysis.run import representation_analysis
+    from walt.analysis.run import plan_figures, representation_analysis
 
     summary = representation_analysis(Path(args.root), args.samples, args.seed)
     for name, s in summary.items():
@@ -21,6 +21,8 @@ def main(argv: list[str] | None = None) -> None:
                 f"{name:>16}: within {s['within_mean']:.3f}, between {s['between_mean']:.3f}, "
                 f"separation {s['separation']:.3f}"
             )
+    written = plan_figures(Path(args.root))
+    print("cases:", ", ".join(f"{c} {t}" for c, t in written["cases"].items()))
     print(f"written to {Path(args.root) / 'analysis'}")
 
 
