@@ -112,7 +112,7 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
     from lightning.pytorch.loggers import TensorBoardLogger
 
     from walt.models.tokenizer import load_tokenizer
-    from walt.tasks.callbacks import DestroyProcessGroupAtExit
+    from walt.tasks.callbacks import DestroyProcessGroupAtExit, PlanFigures
     from walt.tasks.planner import open_loop_errors, plan_split
 
     p = cfg.planner
@@ -139,7 +139,7 @@ def _train(cfg: DictConfig, work: Path, output_dir: Path) -> dict:
         check_val_every_n_epoch=int(train["val_every"]),
         default_root_dir=str(work),
         logger=TensorBoardLogger(str(output_dir), name="tb", version=f"planner_{name}", default_hp_metric=False),
-        callbacks=[ckpt, LearningRateMonitor(logging_interval="step"), DestroyProcessGroupAtExit()],
+        callbacks=[ckpt, LearningRateMonitor(logging_interval="step"), PlanFigures(), DestroyProcessGroupAtExit()],
     )
     last = work / "checkpoints" / "last.ckpt"
     started = time.perf_counter()

@@ -54,3 +54,40 @@ class PlanWriter(BasePredictionWriter):
             plans = {k: v for part in parts for k, v in part.items()}
         if trainer.is_global_zero:
             atomic_write_pickle(self.path, plans)
+
+
+class PlanFigures(Callback):
+    """Draws a few validation scenes' sampled plans against the ground truth into TensorBoard after
+    each validation epoch (never during Lightning's sanity check), a small version of walt-analyze's."""
+
+    def __init__(self, scenes: int = 4):
+        self.scenes = scenes
+        self._batch = None
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        if batch_idx == 0 and not trainer.sanity_checking:
+            n = self.scenes
+            self._batch = {k: (v[:n] if hasattr(v, "__getitem__") else v) for k, v in batch.items()}
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        batch, self._batch = self._batch, None
+        writer = getattr(trainer.logger, "experiment", None)
+        if trainer.sanity_checking or batch is None or not trainer.is_global_zero or not hasattr(writer, "add_figure"):
+            return
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        plans = pl_module.plan(batch).float().cpu().numpy()
+        truth = batch["trajectory"].float().cpu().numpy()
+        fig, axes = plt.subplots(1, len(plans), figsize=(2.2 * len(plans), 2.6), squeeze=False)
+        for ax, p, t in zip(axes[0], plans, truth, strict=True):
+            ax.plot(-t[:, 1], t[:, 0], "-o", color="limegreen", ms=2, label="ground truth")
+            ax.plot(-p[:, 1], p[:, 0], "-o", color="red", ms=2, label="plan")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.tick_params(labelsize=6)
+        axes[0, 0].legend(fontsize=6)
+        fig.tight_layout()
+        writer.add_figure("val/plans", fig, global_step=trainer.global_step)
+        plt.close(fig)
