@@ -92,3 +92,14 @@ def test_walt_analyze_on_a_tiny_run(tmp_path_factory):
     assert any((logs / "analysis" / "tb").iterdir())
     for name in ("plans.png", "correspondence.png"):
         assert (logs / "analysis" / name).stat().st_size > 3_000, name
+
+
+def test_cases_are_distinct_scenes():
+    from walt.analysis.correspondence import pick_cases
+    from walt.data.behavior import CLASS_INDEX
+
+    behavior = np.array([CLASS_INDEX["right_turn"], CLASS_INDEX["right_turn"], CLASS_INDEX["straight"], 0])
+    braking = np.array([True, False, False, False])
+    curve = np.array([False, False, False, True])
+    cases = pick_cases(behavior, braking, curve)
+    assert cases == {"braking": 0, "straight": 2, "turn": 1, "curve": 3}

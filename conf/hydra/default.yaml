@@ -9,7 +9,8 @@ job:
   config:
     override_dirname:
       exclude_keys: [stage, trainer, trainer.devices, trainer.strategy, paths.root, paths.store, paths.openscene,
-        paths.log_dir, data.progress, data.index_workers, data.num_workers]
+        paths.log_dir, data.progress, data.index_workers, data.num_workers, eval.progress, eval.workers,
+        world.progress, world_model.progress, trainer.enable_progress_bar]
 help:
   app_name: walt-train
   header: |

@@ -33,7 +33,8 @@ def token_grid(values: np.ndarray, grid: tuple[int, int]) -> np.ndarray:
 
 
 def pick_cases(behavior: np.ndarray, braking: np.ndarray, curve: np.ndarray) -> dict[str, int]:
-    """The first scene of each case: braking (tag), straight (no tag), turn (left/right turn), curve (tag)."""
+    """The first scene of each case, each a different scene: braking (tag), straight (untagged), turn
+    (left/right turn), curve (tag, not a turn)."""
     straight = CLASS_INDEX["straight"]
     turns = (CLASS_INDEX["left_turn"], CLASS_INDEX["right_turn"])
     masks = {
@@ -42,7 +43,12 @@ def pick_cases(behavior: np.ndarray, braking: np.ndarray, curve: np.ndarray) -> 
         "turn": np.isin(behavior, turns),
         "curve": curve & ~np.isin(behavior, turns),
     }
-    return {name: int(np.flatnonzero(m)[0]) for name, m in masks.items() if m.any()}
+    out: dict[str, int] = {}
+    for name, mask in masks.items():
+        free = [i for i in np.flatnonzero(mask) if i not in out.values()]
+        if free:
+            out[name] = int(free[0])
+    return out
 
 
 def bev_image(history: np.ndarray) -> np.ndarray:
