@@ -92,6 +92,7 @@ def test_walt_analyze_on_a_tiny_run(tmp_path_factory):
     assert any((logs / "analysis" / "tb").iterdir())
     for name in ("plans.png", "correspondence.png"):
         assert (logs / "analysis" / name).stat().st_size > 3_000, name
+        assert f"]({name})" in (logs / "analysis" / "README.md").read_text()
 
 
 def test_cases_are_distinct_scenes():

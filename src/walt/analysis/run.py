@@ -84,13 +84,10 @@ def representation_analysis(root: Path, n: int = 1000, seed: int = 0) -> dict:
         f"| {name} | {s.within_mean:.3f} | {s.between_mean:.3f} | {s.separation:.3f} |" for name, s in stats.items()
     ]
     atomic_write_text(out / "representation.md", "\n".join(lines) + "\n")
-    try:
-        from torch.utils.tensorboard import SummaryWriter
+    from torch.utils.tensorboard import SummaryWriter
 
-        with SummaryWriter(str(out / "tb")) as writer:
-            writer.add_figure("analysis/representation", fig)
-    except ImportError:  # tensorboard is a dependency; only a broken install lands here
-        pass
+    with SummaryWriter(str(out / "tb")) as writer:
+        writer.add_figure("analysis/representation", fig)
     return summary
 
 
@@ -162,6 +159,7 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
     axes[0, 0].legend(fontsize=6, loc="lower left")
     fig.tight_layout()
     fig.savefig(out / "plans.png", dpi=70)
+    figures = {"analysis/plans": fig}
     written = {"plans": str(out / "plans.png"), "cases": {c: test.index.tokens[cases[c]] for c in cases}}
     if walt_maps is not None:
         fig2, axes2 = plt.subplots(1, len(idx), figsize=(2.8 * len(idx), 3.0), squeeze=False)
@@ -171,4 +169,23 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
         fig2.tight_layout()
         fig2.savefig(out / "correspondence.png", dpi=70)
         written["correspondence"] = str(out / "correspondence.png")
+        figures["analysis/correspondence"] = fig2
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(out / "tb")) as writer:
+        for tag, f in figures.items():
+            writer.add_figure(tag, f)
     return written
+
+
+def write_summary(root: Path, written: dict) -> Path:
+    """``<root>/analysis/README.md`` linking every figure, with the representation numbers."""
+    out = Path(root) / "analysis"
+    lines = ["# Analysis", "", (out / "representation.md").read_text().split("\n", 1)[1].strip(), ""]
+    lines += ["## Qualitative plans (green: ground truth, red: 3 sampled plans)", "", "![plans](plans.png)", ""]
+    lines += ["Scenes: " + ", ".join(f"{c} `{t}`" for c, t in written["cases"].items()), ""]
+    if "correspondence" in written:
+        lines += ["## WALT correspondence maps", "", "![correspondence](correspondence.png)", ""]
+    lines += ["TensorBoard: `tensorboard --logdir " + str(out / "tb") + "`", ""]
+    atomic_write_text(out / "README.md", "\n".join(lines))
+    return out / "README.md"

@@ -12,7 +12,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=1000, help="test scenes for the representation analysis")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    from walt.analysis.run import plan_figures, representation_analysis
+    from walt.analysis.run import plan_figures, representation_analysis, write_summary
 
     summary = representation_analysis(Path(args.root), args.samples, args.seed)
     for name, s in summary.items():
@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> None:
             )
     written = plan_figures(Path(args.root))
     print("cases:", ", ".join(f"{c} {t}" for c, t in written["cases"].items()))
-    print(f"written to {Path(args.root) / 'analysis'}")
+    print(f"written to {write_summary(Path(args.root), written)}")
 
 
 if __name__ == "__main__":
