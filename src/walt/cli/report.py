@@ -37,7 +37,8 @@ def find_results(root: Path) -> list[dict]:
     runs = []
     for path in sorted(root.rglob("results.json")):
         r = json.loads(path.read_text())
-        if "pdms" in r and r.get("experiment"):
+        scored = r.get("pdms", {}).get("pdms") is not None and r.get("epdms", {}).get("epdms") is not None
+        if scored and r.get("experiment"):  # runs scored with both versions (eval.version=both)
             r["_path"] = str(path)
             runs.append(r)
     if not runs:

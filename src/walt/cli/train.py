@@ -50,16 +50,22 @@ def _headline(cfg: DictConfig, results: dict, output_dir: Path) -> None:
             f"  checkpoints  {Path(cfg.paths.store) / 'planner' / results['stage_hashes']['planner'] / 'checkpoints'}"
         )
     lines.append(f"  tensorboard  tensorboard --logdir {cfg.paths.log_dir}")
-    if "pdms" in results:
+    if "pdms" in results or "epdms" in results:
         lines.append(f"  scores table {output_dir / 'eval' / 'table.md'}")
-        p, e = results["pdms"], results["epdms"]
-        lines.append(
-            f"  {results['experiment'] or 'planner'}: PDMS {100 * p['pdms']:.1f} (NC {100 * p['nc']:.1f}, DAC "
-            f"{100 * p['dac']:.1f}, EP {100 * p['ep']:.1f}, TTC {100 * p['ttc']:.1f}, C {100 * p['c']:.1f}), "
-            f"EPDMS {100 * e['epdms']:.1f} on {results['eval']['scenes']} {results['eval']['split']} scenes"
-        )
+        parts = []
+        if results.get("pdms"):
+            p = results["pdms"]
+            parts.append(
+                f"PDMS {100 * p['pdms']:.1f} (NC {100 * p['nc']:.1f}, DAC {100 * p['dac']:.1f}, "
+                f"EP {100 * p['ep']:.1f}, TTC {100 * p['ttc']:.1f}, C {100 * p['c']:.1f})"
+            )
+        if results.get("epdms"):
+            parts.append(f"EPDMS {100 * results['epdms']['epdms']:.1f}")
+        ev = results["eval"]
+        lines.append(f"  {results['experiment'] or 'agent'}: {', '.join(parts)} on {ev['scenes']} {ev['split']} scenes")
         for name, b in results.get("baselines", {}).items():
-            lines.append(f"  {name}: PDMS {100 * b['pdms']['pdms']:.1f}, EPDMS {100 * b['epdms']['epdms']:.1f}")
+            scores = [f"{k.upper()} {100 * b[k][k]:.1f}" for k in ("pdms", "epdms") if b.get(k)]
+            lines.append(f"  {name}: {', '.join(scores)}")
     if "open_loop" in results and results["open_loop"].get("val"):
         v = results["open_loop"]["val"]
         lines.append(f"  val open loop: ADE {v['ade']:.3f} m, FDE {v['fde']:.3f} m")
