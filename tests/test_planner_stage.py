@@ -27,20 +27,23 @@ VARIANTS = {  # experiment -> (LightningModule, extra overrides)
 }
 
 
-def _planner_entries(root: Path) -> dict[str, Path]:
-    out = {}
-    for entry in (root / "walt-outputs" / "store" / "planner").iterdir():
-        if entry.is_dir() and not entry.name.endswith(".partial"):
-            m = json.loads((entry / "metrics.json").read_text())
-            name = "repa" if m["repa"] else "blind" if m["blind"] else "raw" if m["target"] == "raw" else "latent"
-            out[name] = entry
-    return out
+def _compose(root: Path, experiment: str):
+    overrides = [f"paths.root={root / 'walt-outputs'}", f"experiment={experiment}", "scale=tiny"]
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        return compose("train", overrides=overrides)
+
+
+def _entries(root: Path, experiment: str) -> tuple[Path, Path | None]:
+    """This experiment's planner entry and the tokenizer entry it uses (by config, as the stage finds them)."""
+    from walt.stages.planner import planner_entry, planner_tokenizer
+
+    cfg = _compose(root, experiment)
+    tok = planner_tokenizer(cfg)
+    return planner_entry(cfg.paths.store, cfg).path, (tok.path if tok is not None else None)
 
 
 def _datamodule(root: Path, experiment: str):
-    overrides = [f"paths.root={root / 'walt-outputs'}", f"experiment={experiment}", "scale=tiny"]
-    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        cfg = compose("train", overrides=overrides)
+    cfg = _compose(root, experiment)
     dm = instantiate(cfg.data, progress=False, batch_size=16)
     dm.setup()
     return dm
@@ -53,7 +56,7 @@ def test_stage_2_from_the_command_line(experiment, tmp_path_factory, tmp_path):
     root.mkdir(exist_ok=True)
     cls, extra = VARIANTS[experiment]
     walt_train(root, f"experiment={experiment}", *extra)
-    entry = _planner_entries(root)["latent" if experiment == "walt" else experiment]
+    entry, tok_entry = _entries(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())
     assert metrics["target"] == ("latent" if experiment == "walt" else "raw")
     assert metrics["sampling_steps"] == 10 and metrics["epochs"] == 2
@@ -66,13 +69,6 @@ def test_stage_2_from_the_command_line(experiment, tmp_path_factory, tmp_path):
     # the checkpoint loads back as its own class and reproduces the stored plans
     task = cls.load_from_checkpoint(entry / "checkpoints" / "last.ckpt", map_location="cpu").eval()
     for tok in task.frozen_tokenizers():  # the Stage 1 tokenizer travels in the checkpoint, unchanged
-        (tok_entry,) = [
-            p
-            for p in (root / "walt-outputs" / "store" / "tokenizer").iterdir()
-            if p.is_dir()
-            and json.loads((p / "metrics.json").read_text())["objective"]
-            == ("jepa" if cls is REPATrajPlanner else "walt")
-        ]
         ref = load_tokenizer(tok_entry / "tokenizer.pt").state_dict()
         assert all(torch.equal(v, ref[k]) for k, v in tok.state_dict().items())
     # trainer.predict with PlanWriter gives the same {token: poses} (blind: the same derangement of the tokens)
