@@ -113,7 +113,7 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
 
     from walt.analysis.correspondence import CASES, bev_image, correspondence, draw_case, pick_cases, token_grid
     from walt.stages.world_model import bev_entry
-    from walt.tasks.planner import LatentPlanner, REPATrajPlanner
+    from walt.tasks.planner import load_planner
     from walt.tasks.tokenizer import TokenizerPretraining
     from walt.world_model.bev import Grid
     from walt.world_model.bev_cache import BevArrays
@@ -141,9 +141,7 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
     walt_maps = None
     for row, name in enumerate(names):
         ckpt = store / "planner" / variants[name]["stage_hashes"]["planner"] / "checkpoints" / "last.ckpt"
-        hp = torch.load(ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]
-        task = (REPATrajPlanner if "repa" in hp else LatentPlanner).load_from_checkpoint(ckpt, map_location="cpu")
-        task.eval()
+        task = load_planner(ckpt).eval()
         plans = [task.plan(batch, sample_seed=s).numpy() for s in sample_seeds]
         for col, i in enumerate(idx):
             draw_case(axes[row, col], images[col], None, a["trajectory"][i], [p[col] for p in plans], raster)

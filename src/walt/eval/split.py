@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import io
 import json
 import math
 import os
@@ -128,7 +127,7 @@ def compute_references(
     paths: dict[str, Path], work: Path, maps_dir: Path | None = None, workers: int = 2, progress: bool = True
 ) -> dict[str, np.ndarray]:
     """PDM-Closed poses for every scene of ``paths``; chunks are kept in ``work`` so a rerun resumes."""
-    from walt.utils.io import atomic_write_bytes
+    from walt.utils.io import atomic_open
 
     work.mkdir(parents=True, exist_ok=True)
     tokens = sorted(paths)
@@ -140,9 +139,8 @@ def compute_references(
         _run_chunks(_reference_chunk, tasks, workers, "PDM-Closed", progress, [len(chunks[k]) for k in todo]),
         strict=True,
     ):
-        buf = io.BytesIO()
-        np.savez(buf, **out)
-        atomic_write_bytes(work / f"chunk_{k:05d}.npz", buf.getvalue())
+        with atomic_open(work / f"chunk_{k:05d}.npz") as f:
+            np.savez(f, **out)
     parts = [np.load(work / f"chunk_{k:05d}.npz") for k in range(len(chunks))]
     merged = {key: np.concatenate([p[key] for p in parts]) for key in ("tokens", "poses", "proposal", "score")}
     return merged

@@ -54,17 +54,14 @@ def _agent(cfg: DictConfig, work: Path) -> tuple[str, dict[str, np.ndarray] | st
 
 
 def _plan_split(cfg: DictConfig, entry: StageEntry, work: Path) -> dict[str, np.ndarray]:
-    import torch
     from hydra.utils import instantiate
 
-    from walt.tasks.planner import LatentPlanner, REPATrajPlanner, plan_split
+    from walt.tasks.planner import load_planner, plan_split
 
     ckpt = entry.path / "checkpoints" / "last.ckpt"
     if not ckpt.is_file():
         raise FileNotFoundError(f"{ckpt}: the planner of this experiment is not trained; run walt-train stage=planner")
-    hparams = torch.load(ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]
-    cls = REPATrajPlanner if "repa" in hparams else LatentPlanner
-    task = cls.load_from_checkpoint(ckpt, map_location="cpu")
+    task = load_planner(ckpt)
     dm = instantiate(cfg.data)
     dm.setup()
     plans = plan_split(task, dm.dataset(cfg.eval.split), int(cfg.eval.plan_batch_size), bool(cfg.eval.progress))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import logging
 import shutil
 from pathlib import Path
@@ -56,7 +55,7 @@ def load_references(cfg: DictConfig) -> dict[str, np.ndarray]:
 
 def build_references(cfg: DictConfig) -> StageEntry:
     from walt.eval.split import available_workers, compute_references, metric_cache_paths
-    from walt.utils.io import atomic_write_bytes
+    from walt.utils.io import atomic_open
 
     entry = reference_entry(cfg)
     if entry.is_complete():
@@ -67,9 +66,8 @@ def build_references(cfg: DictConfig) -> StageEntry:
         refs = compute_references(
             paths, work / "chunks", maps, available_workers(cfg.eval.workers), bool(cfg.eval.progress)
         )
-        buf = io.BytesIO()
-        np.savez(buf, **refs)
-        atomic_write_bytes(work / "reference.npz", buf.getvalue())
+        with atomic_open(work / "reference.npz") as f:
+            np.savez(f, **refs)
         counts = np.bincount(refs["proposal"], minlength=15)
         atomic_write_json(
             work / "summary.json",

@@ -233,6 +233,13 @@ class REPATrajPlanner(LatentPlanner):
         return terms, terms["flow"] + self.repa_weight * terms["repa"]
 
 
+def load_planner(ckpt, map_location="cpu") -> LatentPlanner:
+    """A Stage 2 checkpoint as its own class (``REPATrajPlanner`` when it was trained with REPA-Traj)."""
+    hparams = torch.load(ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]
+    cls = REPATrajPlanner if "repa" in hparams else LatentPlanner
+    return cls.load_from_checkpoint(ckpt, map_location=map_location)
+
+
 @torch.no_grad()
 def plan_split(task: LatentPlanner, dataset, batch_size: int = 256, progress: bool = True) -> dict[str, np.ndarray]:
     """``{scene token: (8, 3) float32 poses}`` for every scene of a ``SceneDataset``, one process."""
