@@ -122,6 +122,27 @@ def test_the_tracker_follows_a_straight_constant_speed_reference_exactly_and_a_g
     )
 
 
+def test_the_speed_fit_penalises_accelerations_with_navsims_matrix():
+    """navsim writes +I into columns 1: and then assigns -I into columns :-1 (overwriting the +1s)."""
+    from walt.eval.simulate import navsim_jerk_matrix
+
+    expected = np.array([[-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 1.0]])
+    assert np.array_equal(navsim_jerk_matrix(3), expected)
+    overwritten = np.zeros((3, 4))
+    overwritten[:, 1:] = np.eye(3)
+    overwritten[:, :-1] = -np.eye(3)
+    assert np.array_equal(navsim_jerk_matrix(3), overwritten)
+    # so a constant-acceleration reference is not fitted exactly (a difference penalty would be zero there)
+    t = T[:, None]
+    ref = np.concatenate([5 * t + 0.5 * 1.0 * t**2, 0 * t, 0 * t], -1)[None]
+    from walt.eval.simulate import reference_profiles
+
+    speed, curvature = reference_profiles(ref)
+    assert np.abs(curvature).max() < 1e-9
+    exact = 5 + 1.0 * (T[:-1] + 0.05)  # mean speed over each 0.1 s step
+    assert 1e-4 < np.abs(speed[0] - exact).max() < 0.2
+
+
 # -------------------------------------------------------------------------------------------- NC
 
 

@@ -97,18 +97,34 @@ def _profile(initial: np.ndarray, rates: np.ndarray) -> np.ndarray:
     return np.concatenate([initial[:, None], initial[:, None] + DT * np.cumsum(rates, axis=1)], axis=1)
 
 
+def navsim_jerk_matrix(rows: int) -> np.ndarray:
+    """The (rows, rows + 1) matrix that navsim's speed fit penalises the accelerations with.
+
+    navsim (``batch_lqr_utils._make_banded_difference_matrix``, every version to date) means a
+    first-difference matrix but writes ``+I`` into columns ``1:`` and then *assigns* ``-I`` into
+    columns ``:-1``, which overwrites the +1s wherever the two slices overlap. What it computes is
+    row i = -e_i, with only the last row keeping its +1 in the final column: the penalty is on the
+    accelerations themselves (and on the last difference), not on their differences. walt uses the
+    same matrix on purpose: every official PDMS / EPDMS is computed with it, and the textbook
+    difference matrix moves the tracked states of speed-varying plans by up to ~0.2 m/s^2.
+    """
+    out = np.zeros((rows, rows + 1))
+    out[np.arange(rows), np.arange(rows)] = -1.0
+    out[-1, -1] = 1.0
+    return out
+
+
 def reference_profiles(reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Speed and curvature profiles (B, 40) fitted to the reference poses (B, 41, 3)."""
     xy = np.diff(reference[..., :2], axis=1)  # (B, 40, 2)
     dtheta = principal_value(np.diff(reference[..., 2], axis=1))  # (B, 40)
     heading = reference[:, :-1, 2]
     b, m = dtheta.shape
-    # speed: d_k = dt v_k (cos, sin)(theta_k), v_k = v0 + dt sum_{j<k} a_j; jerk penalty on first differences of a
+    # speed: d_k = dt v_k (cos, sin)(theta_k), v_k = v0 + dt sum_{j<k} a_j, with navsim's "jerk" penalty
     a_x = _lower_triangular_design(DT * np.cos(heading))
     a_y = _lower_triangular_design(DT * np.sin(heading))
     design = np.stack([a_x, a_y], axis=2).reshape(b, 2 * m, m)  # rows: dx_0, dy_0, dx_1, ...
-    diff = np.diff(np.eye(m - 1), axis=0)  # (M-2, M-1) first differences of the accelerations
-    jerk = np.concatenate([np.zeros((m - 2, 1)), diff], axis=1)
+    jerk = np.concatenate([np.zeros((m - 2, 1)), navsim_jerk_matrix(m - 2)], axis=1)  # v0 is not penalised
     x = _regularised_lstsq(design, xy.reshape(b, 2 * m), JERK_PENALTY * jerk.T @ jerk)
     speed = _profile(x[:, 0], x[:, 1:])  # (B, 40)
     # curvature: dtheta_k = dt v_k kappa_k, kappa_k = kappa0 + dt sum_{j<k} kdot_j

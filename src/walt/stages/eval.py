@@ -38,7 +38,12 @@ def versions(cfg: DictConfig) -> tuple[str, ...]:
 
 
 def _eval_key(cfg: DictConfig) -> dict:
-    return {"split": str(cfg.eval.split), "versions": list(versions(cfg)), "human_filter": bool(cfg.eval.human_filter)}
+    return {
+        "split": str(cfg.eval.split),
+        "versions": list(versions(cfg)),
+        "human_filter": bool(cfg.eval.human_filter),
+        "scorer": SCORER_VERSION,  # a scorer change never reuses an old score
+    }
 
 
 def _agent(cfg: DictConfig, work: Path) -> tuple[str, dict[str, np.ndarray] | str, dict]:

@@ -16,7 +16,9 @@ from walt.stages.world import world_entry
 from walt.utils.io import atomic_write_json
 
 log = logging.getLogger(__name__)
-SCORER_VERSION = "walt-pdm-1 (navsim v1.1 PDMS, v2.2 EPDMS)"  # bump when the scorer's numbers change
+# bump when the scorer's numbers change; it keys the reference and eval entries and stamps score files
+# (2: the speed fit's penalty matrix as navsim computes it)
+SCORER_VERSION = "walt-pdm-2 (navsim v1.1 PDMS, v2.2 EPDMS)"
 REFERENCE_VERSION = 1  # bump when PDM-Closed's proposals change
 
 
