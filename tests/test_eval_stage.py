@@ -141,9 +141,4 @@ def test_the_human_is_a_good_expert_on_the_default_test_split(metric):
     summary = _default_human_summary()
     if summary is None:
         pytest.skip("no default-scale run here: walt-train experiment=raw (or walt-eval) scores the human")
-    if metric == "v1_dac" and summary[metric] < 0.99:
-        pytest.xfail(
-            "known: 97.0% on the default test split; navsim's tracker starts at zero steering, and in the world's "
-            "tight junction turns the tracked expert's front corner leaves the lane-wide exit road by centimetres"
-        )
     assert summary[metric] >= 0.99

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+from shapely.geometry import LineString
 from shapely.ops import unary_union
 
 from walt.data.behavior import CLASS_INDEX, class_name
@@ -20,7 +21,7 @@ from walt.data.index import SceneFilter, SceneIndex
 from walt.data.navsim import read_log, scenes_from_log
 from walt.data.navsim.geometry import absolute_to_relative, quaternion_yaw
 from walt.data.synth import RoadMap, WorldConfig, draw_episode, generate
-from walt.data.synth.builders import Arm, Ids, corridor, junction
+from walt.data.synth.builders import SHOULDER, Arm, Ids, corridor, junction
 from walt.data.synth.metric_cache import _observation, read_metric_cache
 from walt.data.synth.polyline import reference_line
 
@@ -262,8 +263,13 @@ def test_map_geometry(world):
     for path in maps:
         road = RoadMap.load(path)
         for rb_id, poly in road.layers["ROADBLOCK"].items():
+            # the lanes tile their roadblock but for the kerb-side shoulder beyond the outermost lane
             tiles = unary_union([road.lanes[i].polygon for i in road.roadblocks[rb_id].lanes])
-            assert poly.symmetric_difference(tiles).area < 1e-6 * poly.area, (path.name, rb_id)
+            assert tiles.difference(poly).area < 1e-6 * poly.area, (path.name, rb_id)
+            kerb = LineString(road.lanes[road.roadblocks[rb_id].lanes[-1]].right_boundary)
+            shoulder = poly.difference(tiles)
+            assert shoulder.area == pytest.approx(SHOULDER * kerb.length, rel=0.02), (path.name, rb_id)
+            assert shoulder.difference(kerb.buffer(SHOULDER + 0.03)).area < 1e-6 * poly.area, (path.name, rb_id)
         inters = list(road.layers["INTERSECTION"].values())
         for lane_id, poly in road.layers["LANE_CONNECTOR"].items():
             lane = road.lanes[lane_id]
@@ -280,6 +286,23 @@ def test_map_geometry(world):
             assert lane.light in road.lights and lane_id in road.lights[lane.light].connectors
         junctions += bool(inters)
     assert junctions > 5
+
+
+def test_the_tracked_expert_stays_drivable_through_junction_turns(tmp_path):
+    """The scorer's tracker (zero initial steering) lags the expert in tight turns; the kerb shoulder
+    keeps the tracked human on the drivable area, so the human's DAC is a clean reference."""
+    from walt.eval import metrics as m
+    from walt.eval.split import _read_scene, metric_cache_paths
+    from walt.eval.simulate import simulate_plans
+
+    turns = {"turn_left": 1.0, "turn_right": 1.0, "t_junction": 2.0}
+    cfg = WorldConfig(logs={"train": 1, "val": 1, "test": 24}, templates=turns, workers=1, progress=False)
+    generate(cfg, tmp_path)
+    scenes = [_read_scene(p) for p in metric_cache_paths(tmp_path / "metric_cache" / "test").values()]
+    assert len(scenes) == 120
+    states = simulate_plans(np.stack([s.ego_state for s in scenes]), np.stack([s.human_trajectory for s in scenes]))
+    dac = [m.drivable_area_compliance(m.ego_area(s, st[None]))[0] for s, st in zip(scenes, states, strict=True)]
+    assert np.mean(dac) >= 0.99
 
 
 def test_impossible_maps_and_configs_fail_clearly():

@@ -17,6 +17,12 @@ from shapely.ops import unary_union
 from walt.data.synth.polyline import Polyline, bezier, reference_line, wrap
 from walt.data.synth.roadmap import Intersection, Lane, Roadblock, RoadMap, SignalPlan, TrafficLight
 
+# A paved strip beyond the outermost lane of every road (ours): drivable area that no lane covers. The
+# scorer's tracker starts each plan at zero steering and lags the expert through tight junction turns,
+# so without it the tracked expert's front corner crossed the kerb of a one-lane exit road in ~2.6%
+# of the test scenes (by up to 0.77 m; experiments/diagnostics/human_dac.py).
+SHOULDER = 1.0  # m
+
 
 class Ids:
     """Map-wide integer ids."""
@@ -55,8 +61,8 @@ class MapParts:
         lanes = {ln.id: ln for ln in self.lanes}
         for rb in self.roadblocks:
             if not rb.connector:
-                first, last = lanes[rb.lanes[0]], lanes[rb.lanes[-1]]
-                rb.polygon = np.concatenate([first.left_boundary, last.right_boundary[::-1]])
+                rb.kerb = _simplify(rb.kerb, tolerance)
+                rb.polygon = np.concatenate([lanes[rb.lanes[0]].left_boundary, rb.kerb[::-1]])
         return RoadMap(name, self.lanes, self.roadblocks, self.intersections, self.lights)
 
 
@@ -77,7 +83,7 @@ def _lane_piece(ids, ref: Polyline, span: tuple[int, int], indices: list[int], w
     """Lanes at lateral indices over ref vertices ``span`` (inclusive); side -1: right of the ref, +1: left.
 
     Offsets are taken on the whole reference line and then cut, so consecutive pieces share their
-    boundary vertices exactly.
+    boundary vertices exactly. The roadblock reaches ``SHOULDER`` beyond its outermost lane.
     """
     lo, hi = span
     cut = lambda line: line.points[lo : hi + 1]  # noqa: E731
@@ -94,8 +100,11 @@ def _lane_piece(ids, ref: Polyline, span: tuple[int, int], indices: list[int], w
         lanes[i].left = lanes[i - 1].id if i - 1 in lanes else None
         lanes[i].right = lanes[i + 1].id if i + 1 in lanes else None
     ordered = [lanes[i].id for i in sorted(indices)]
-    polygon = np.concatenate([lanes[min(indices)].left_boundary, lanes[max(indices)].right_boundary[::-1]])
-    return Roadblock(rb_id, ordered, polygon), lanes
+    kerb = cut(ref.offset(side * ((max(indices) + 1) * width + SHOULDER)))
+    if side > 0:
+        kerb = kerb[::-1]
+    polygon = np.concatenate([lanes[min(indices)].left_boundary, kerb[::-1]])
+    return Roadblock(rb_id, ordered, polygon, kerb=kerb), lanes
 
 
 def corridor(

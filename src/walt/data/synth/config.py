@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 
 from walt.data.synth.scenarios import TEMPLATES
 
-GENERATOR_VERSION = 1  # bump whenever the generator's output changes for the same config: it keys the store
+GENERATOR_VERSION = 2  # bump whenever the generator's output changes for the same config: it keys the store
 SPLITS = ("train", "val", "test")
 SCORED_SPLITS = ("val", "test")
 

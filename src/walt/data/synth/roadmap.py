@@ -1,7 +1,8 @@
 """The embedded world's road map: lanes, lane connectors, roadblocks, intersections and lights.
 
 Layers follow NAVSIM's drivable map (ROADBLOCK, LANE, LANE_CONNECTOR, INTERSECTION): lanes tile
-their roadblock; lane connectors join lanes through an intersection and lie inside its polygon;
+their roadblock except for a kerb-side shoulder (``SHOULDER`` m beyond the outermost lane: drivable,
+in no lane); lane connectors join lanes through an intersection and lie inside its polygon;
 ROADBLOCK ∪ INTERSECTION is the drivable area. Every map is stored as JSON::
 
     {"format": "walt-map", "version": 1, "name": str,
@@ -86,6 +87,7 @@ class Roadblock:
     polygon: np.ndarray
     connector: bool = False
     intersection: int | None = None
+    kerb: np.ndarray | None = None  # outer edge of the shoulder, while a map is built (not stored)
 
 
 @dataclass
