@@ -291,14 +291,16 @@ def test_map_geometry(world):
 def test_the_tracked_expert_stays_drivable_through_junction_turns(tmp_path):
     """The scorer's tracker (zero initial steering) lags the expert in tight turns; the kerb shoulder
     keeps the tracked human on the drivable area, so the human's DAC is a clean reference."""
+    from walt.eval import ScoringScene
     from walt.eval import metrics as m
-    from walt.eval.split import _read_scene, metric_cache_paths
     from walt.eval.simulate import simulate_plans
+    from walt.eval.split import metric_cache_paths
 
     turns = {"turn_left": 1.0, "turn_right": 1.0, "t_junction": 2.0}
     cfg = WorldConfig(logs={"train": 1, "val": 1, "test": 24}, templates=turns, workers=1, progress=False)
     generate(cfg, tmp_path)
-    scenes = [_read_scene(p) for p in metric_cache_paths(tmp_path / "metric_cache" / "test").values()]
+    paths = metric_cache_paths(tmp_path / "metric_cache" / "test").values()
+    scenes = [ScoringScene.from_cache(read_metric_cache(p)) for p in paths]
     assert len(scenes) == 120
     states = simulate_plans(np.stack([s.ego_state for s in scenes]), np.stack([s.human_trajectory for s in scenes]))
     dac = [m.drivable_area_compliance(m.ego_area(s, st[None]))[0] for s, st in zip(scenes, states, strict=True)]

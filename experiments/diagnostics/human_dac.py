@@ -15,9 +15,11 @@ from pathlib import Path
 import numpy as np
 import shapely
 
+from walt.data.synth.metric_cache import read_metric_cache
+from walt.eval import ScoringScene
 from walt.eval import metrics as m
-from walt.eval.split import _read_scene, metric_cache_paths
 from walt.eval.simulate import simulate_plans
+from walt.eval.split import metric_cache_paths
 
 CORNERS = ("front-left", "rear-left", "rear-right", "front-right")
 
@@ -45,7 +47,7 @@ def main() -> None:
     rows, per_template = [], collections.Counter()
     total = collections.Counter()
     for token, path in sorted(paths.items()):
-        scene = _read_scene(path)
+        scene = ScoringScene.from_cache(read_metric_cache(path), str(path))
         states = simulate_plans(scene.ego_state[None], scene.human_trajectory[None])
         area = m.ego_area(scene, states)
         total[names.get(token, "?")] += 1
