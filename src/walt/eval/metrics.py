@@ -14,11 +14,12 @@ import shapely
 
 from walt.eval.comfort import comfort
 from walt.eval.scene import ScoringScene
-from walt.eval.simulate import HEADING, VX, VY, X, Y, footprint, principal_value
+from walt.eval.simulate import HEADING, VX, VY, X, Y, footprint
 
 STOPPED_EGO_SPEED = 0.05  # m/s
-STOPPED_SPEED = 0.005  # m/s, TTC's "moving" threshold
-AHEAD_DEG, BEHIND_DEG = 20.0, 150.0
+STOPPED_SPEED = 0.005  # m/s, TTC's "moving" threshold (of the ego)
+# navsim calls nuPlan's is_agent_ahead / is_agent_behind without a tolerance: their defaults, 30 and 150 deg
+AHEAD_DEG, BEHIND_DEG = 30.0, 150.0
 TTC_OFFSETS = (0, 3, 6, 9)  # steps of 0.1 s
 TTC_LAST_STEP = {"v1": 40, "v2": 31}
 DDC_HORIZON = 10
@@ -73,10 +74,26 @@ def ego_area(scene: ScoringScene, states: np.ndarray) -> EgoArea:
     )
 
 
-def _angle_deg(origin: np.ndarray, heading: float, target: np.ndarray) -> np.ndarray:
-    """|angle| (deg) between the ego heading and the vector from the rear axle ``origin`` to ``target``."""
-    d = target - origin
-    return np.degrees(np.abs(principal_value(np.arctan2(d[..., 1], d[..., 0]) - heading)))
+def _angle(origin: np.ndarray, heading: float, polygon) -> float:
+    """Angle (rad) between the ego heading and the vector from the rear axle ``origin`` to the object's
+    centroid, computed as nuPlan's ``get_agent_relative_angle`` (which navsim's NC and TTC use): the
+    arccos of the dot product with the normalised vector. That is NaN when rounding puts the dot
+    product just beyond +-1 (an object exactly in line with the ego), and NaN is neither "ahead" nor
+    "behind" there; walt keeps that.
+    """
+    centroid = shapely.get_coordinates(shapely.centroid(polygon))[0]
+    agent = np.array([centroid[0] - origin[0], centroid[1] - origin[1]])
+    ego = np.array([np.cos(heading), np.sin(heading)])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return float(np.arccos(np.dot(ego, agent / np.linalg.norm(agent))))
+
+
+def _is_ahead(angle: float) -> bool:
+    return bool(angle < np.deg2rad(AHEAD_DEG))
+
+
+def _is_behind(angle: float) -> bool:
+    return bool(angle > np.deg2rad(BEHIND_DEG))
 
 
 def _objects(scene: ScoringScene, step: int, keep: np.ndarray) -> np.ndarray:
@@ -105,8 +122,8 @@ def no_at_fault_collisions(scene: ScoringScene, states: np.ndarray, area: EgoAre
                 if scene.object_stopped[n]:
                     at_fault = True
                 else:
-                    angle = _angle_deg(states[p, t, [X, Y]], states[p, t, HEADING], scene.object_centres[t, n])
-                    if angle > BEHIND_DEG:
+                    angle = _angle(states[p, t, [X, Y]], states[p, t, HEADING], scene.object_polygons[t, n])
+                    if _is_behind(angle):
                         at_fault = False  # rear-ended
                     else:
                         front = shapely.LineString(area.corners[p, t, [0, 3]])  # FL -> FR
@@ -192,8 +209,8 @@ def time_to_collision(scene: ScoringScene, states: np.ndarray, area: EgoArea, ke
                 ego = shapely.transform(area.polygons[p, t], lambda c, s=shift: c + s)
                 hits = idx[shapely.intersects(ego, scene.object_polygons[t + k, idx])]
                 for n in hits:
-                    angle = _angle_deg(states[p, t, [X, Y]], heading, scene.object_centres[t + k, n])
-                    if angle < AHEAD_DEG or (lenient and angle <= BEHIND_DEG):
+                    angle = _angle(states[p, t, [X, Y]], heading, scene.object_polygons[t + k, n])
+                    if _is_ahead(angle) or (lenient and not _is_behind(angle)):
                         out[p] = 0.0
                         break
                     ignore[n] = True

@@ -43,6 +43,7 @@ def _kept_objects(scene: ScoringScene, version: str) -> np.ndarray:
 
 def score_proposals(scene: ScoringScene, states: np.ndarray, version: str, history: bool = True) -> dict:
     """Sub-metrics (P,) of P proposals (P, 41, 11) simulated in ``scene``; progress normalised over them."""
+    scene = scene.for_version(version)  # v2 observes the objects of t = 0 ... 4 s only, as navsim v2
     area = m.ego_area(scene, states)
     keep = _kept_objects(scene, version)
     out = {

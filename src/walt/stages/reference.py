@@ -17,8 +17,9 @@ from walt.utils.io import atomic_write_json
 
 log = logging.getLogger(__name__)
 # bump when the scorer's numbers change; it keys the reference and eval entries and stamps score files
-# (2: the speed fit's penalty matrix as navsim computes it)
-SCORER_VERSION = "walt-pdm-2 (navsim v1.1 PDMS, v2.2 EPDMS)"
+# (2: the speed fit's penalty matrix as navsim computes it; 3: nuPlan's 30 deg "ahead" and 0.05 m/s
+# stopped-track thresholds, v2's observation of t = 0 ... 4 s; both checked against navsim's own code)
+SCORER_VERSION = "walt-pdm-3 (navsim v1.1 PDMS, v2.2 EPDMS)"
 REFERENCE_VERSION = 1  # bump when PDM-Closed's proposals change
 
 
