@@ -11,7 +11,7 @@ import shapely
 from walt.eval import ScoringScene, comfort, extended_comfort, pdm_closed, simulate
 from walt.eval import metrics as m
 from walt.eval.score import epdms, pdms, score, score_proposals
-from walt.eval.simulate import AX, HEADING, NUM_STATES, VX, Y, interpolate_plan, simulate_plans
+from walt.eval.simulate import AX, HEADING, NUM_STATES, VX, Y, interpolate_plan, sample_reference, simulate_plans
 
 T = np.arange(41) * 0.1
 T51 = np.arange(51) * 0.1
@@ -120,6 +120,28 @@ def test_the_tracker_follows_a_straight_constant_speed_reference_exactly_and_a_g
     assert np.allclose(
         interpolate_plan(np.array([[0, 0, 0, 10, 0, 0, 0.0]]), plan), np.stack([10 * T, 0 * T, 0 * T], -1)
     )
+
+
+def test_plans_and_the_reference_are_sampled_at_navsims_microseconds():
+    """navsim converts stamps through float seconds from the scene's start and truncates to integer
+    microseconds: from 1650000003.8 s the samples j = 1, 6, 11, ... land 1 us early (knots exact), from
+    1650000004.7 s every plan pose and most samples do."""
+    init = np.array([[0, 0, 0, 10, 0, 0, 0.0]])
+    plan = np.stack([10 * 0.5 * np.arange(1, 9), np.zeros(8), np.zeros(8)], -1)[None]
+    exact = np.stack([10 * T, 0 * T, 0 * T], -1)[None]
+    assert np.array_equal(interpolate_plan(init, plan, start_us=0), interpolate_plan(init, plan))
+    early = np.isin(np.arange(41), np.arange(1, 41, 5))
+    for out in (
+        interpolate_plan(init, plan, start_us=1_650_000_003_800_000),
+        sample_reference(exact, 1_650_000_003_800_000),
+    ):
+        assert np.allclose(out[0, early, 0], 10 * T[early] - 1e-5, rtol=0, atol=1e-12)
+        assert np.allclose(out[0, ~early, 0], 10 * T[~early], rtol=0, atol=1e-12)
+    # every pose at t0 + 0.5 (k + 1) s - 1 us; sample 5 (t0 + 0.5 s exactly) is then 1 us past pose 1
+    out = interpolate_plan(init, plan, start_us=1_650_000_004_700_000)[0, :, 0]
+    assert out[0] == 0.0 and abs(out[5] - 5.0) < 1e-9
+    assert abs(out[1] - (0.1 - 1e-6) * 5.0 / 0.499999) < 1e-9
+    assert np.array_equal(sample_reference(exact), exact)
 
 
 def test_the_speed_fit_penalises_accelerations_with_navsims_matrix():

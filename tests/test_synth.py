@@ -302,7 +302,8 @@ def test_the_tracked_expert_stays_drivable_through_junction_turns(tmp_path):
     paths = metric_cache_paths(tmp_path / "metric_cache" / "test").values()
     scenes = [ScoringScene.from_cache(read_metric_cache(p)) for p in paths]
     assert len(scenes) == 120
-    states = simulate_plans(np.stack([s.ego_state for s in scenes]), np.stack([s.human_trajectory for s in scenes]))
+    initial, human = np.stack([s.ego_state for s in scenes]), np.stack([s.human_trajectory for s in scenes])
+    states = simulate_plans(initial, human, start_us=np.array([s.timestamp_us for s in scenes]))
     dac = [m.drivable_area_compliance(m.ego_area(s, st[None]))[0] for s, st in zip(scenes, states, strict=True)]
     assert np.mean(dac) >= 0.99
 

@@ -48,7 +48,7 @@ def main() -> None:
     total = collections.Counter()
     for token, path in sorted(paths.items()):
         scene = ScoringScene.from_cache(read_metric_cache(path), str(path))
-        states = simulate_plans(scene.ego_state[None], scene.human_trajectory[None])
+        states = simulate_plans(scene.ego_state[None], scene.human_trajectory[None], start_us=scene.timestamp_us)
         area = m.ego_area(scene, states)
         total[names.get(token, "?")] += 1
         if not area.non_drivable.any():

@@ -21,7 +21,7 @@ import numpy as np
 from walt.eval.comfort import comfort, extended_comfort
 from walt.eval.scene import LAYERS, ScoringScene
 from walt.eval.score import score_proposals, score_scenes
-from walt.eval.simulate import simulate, simulate_plans
+from walt.eval.simulate import sample_reference, simulate, simulate_plans
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 INPUTS = RESULTS / "pdm_exactness" / "inputs.npz"
@@ -96,13 +96,16 @@ def walt_scenes(z: dict, sighted: bool = True) -> list[ScoringScene]:
     return [ScoringScene.from_cache(walt_cache(z, s, sighted)) for s in range(len(z["scene_token"]))]
 
 
-def proposal_states(z: dict, scenes: list[ScoringScene]) -> np.ndarray:
-    """Simulated states (P, 41, 11) of every proposal: the reference from its 10 Hz poses, plans from 8 poses."""
+def proposal_states(z: dict, timed: bool = True) -> np.ndarray:
+    """Simulated states (P, 41, 11) of every proposal: the reference from its 10 Hz poses, plans from 8 poses;
+    ``timed``: with the scenes' start times (navsim's time arithmetic), else at exact relative times."""
     initial = z["ego_state"][z["prop_scene"]]
+    start = z["scene_timestamp_us"][z["prop_scene"]] if timed else np.full(len(initial), None)
     is_ref = z["prop_kind"] == "reference"
     out = np.zeros((len(initial), 41, 11))
-    out[is_ref] = simulate(initial[is_ref], z["reference"][z["prop_scene"][is_ref]])
-    out[~is_ref] = simulate_plans(initial[~is_ref], z["prop_plan"][~is_ref])
+    ref = z["reference"][z["prop_scene"][is_ref]]
+    out[is_ref] = simulate(initial[is_ref], sample_reference(ref, start[is_ref] if timed else None))
+    out[~is_ref] = simulate_plans(initial[~is_ref], z["prop_plan"][~is_ref], start_us=start[~is_ref] if timed else None)
     return out
 
 
@@ -146,8 +149,8 @@ def extended_comfort_pairs(z: dict, states: np.ndarray) -> np.ndarray:
 def walt_results(z: dict, pipeline: bool = True) -> dict[str, np.ndarray]:
     """Every number the harness compares, computed by walt."""
     scenes = walt_scenes(z)
-    states = proposal_states(z, scenes)
-    plans = simulate_plans(z["plan_initial"], z["plan_poses"])
+    states = proposal_states(z)
+    plans = simulate_plans(z["plan_initial"], z["plan_poses"], start_us=z["plan_timestamp_us"])
     out = {"plan_states": plans, "prop_states": states, "ec": extended_comfort_pairs(z, states)}
     for v in METRICS:
         out[f"plan_comfort_{v}"] = comfort(plans, v)
@@ -193,32 +196,32 @@ def mismatches(walt: dict, navsim: dict, prefix: str = "batch_") -> dict[str, in
 
 
 def extra_sections(z: dict, walt: dict, navsim: dict) -> list[str]:
-    """The us-truncation check, the cache without ``sighted``, and navsim's wall time per scene."""
-    world_states = navsim["world_time_prop_states_max_abs_diff"]
-    moved = mismatches({f"batch_{k}": navsim[f"batch_{k}"] for k in _metric_keys()}, navsim, "world_time_batch_")
-    vs_world = mismatches(walt, navsim, "world_time_batch_")
-    scenes = walt_scenes(z, sighted=False)
+    """walt without the scenes' start times, the cache without ``sighted``, and navsim's wall time per scene."""
+    scenes = walt_scenes(z)
+    untimed = proposal_states(z, timed=False)
+    plans = simulate_plans(z["plan_initial"], z["plan_poses"])
+    untimed_batch = {f"batch_{v}_{k}": a for v in METRICS for k, a in batch_metrics(z, scenes, untimed, v).items()}
+    moved = mismatches(untimed_batch, navsim)
+    ep = max(float(np.abs(untimed_batch[f"batch_{v}_ep"] - navsim[f"batch_{v}_ep"]).max()) for v in METRICS)
     no_sighted = mismatches(
-        {f"batch_{v}_{k}": a for v in METRICS for k, a in batch_metrics(z, scenes, walt["prop_states"], v).items()},
+        {
+            f"batch_{v}_{k}": a
+            for v in METRICS
+            for k, a in batch_metrics(z, walt_scenes(z, sighted=False), walt["prop_states"], v).items()
+        },
         navsim,
     )
+    states_diff = np.abs(untimed - navsim["prop_states"]).max(axis=(1, 2))
     lines = [
         "",
-        "## navsim at the world's own time stamps",
+        "## walt without the scenes' start times",
         "",
-        "The harness stamps scenes and plans where navsim's float-seconds time arithmetic is exact (README). At the",
-        f"world's own stamps navsim's simulated states move by up to {world_states.max():.3g} "
-        f"(median {np.median(world_states):.3g}; {int((world_states > 1e-9).sum())} of {len(world_states)} proposals "
-        f"beyond 1e-9; plans: up to {navsim['world_time_plan_states_max_abs_diff'].max():.3g}).",
-        "Proposals whose navsim sub-metric changes with that (navsim vs navsim), and walt against navsim there:",
-        "",
-        "| metric | navsim changes | largest change | walt differs |",
-        "|---|---:|---:|---:|",
-    ]
-    for k in moved:
-        change = np.abs(navsim[f"world_time_batch_{k}"] - navsim[f"batch_{k}"]).max()
-        lines.append(f"| {k} | {moved[k]} | {change:.3g} | {vs_world[k]} |")
-    lines += [
+        "Without a start time walt samples plans and the reference at exact relative times; navsim stamps them in",
+        "float seconds from the scene's start and truncates to microseconds (README). Run that way on these inputs,",
+        f"walt's proposal states differ from navsim's by up to {states_diff.max():.3g} "
+        f"({int((states_diff > 1e-9).sum())} of {len(states_diff)} proposals beyond 1e-9; plans: up to "
+        f"{np.abs(plans - navsim['plan_states']).max():.3g}), EP by up to {ep:.3g}; sub-metrics that then differ "
+        "(batch, proposals): " + ", ".join(f"{k} {n}" for k, n in moved.items()) + ".",
         "",
         "## walt's metric cache without the annotated frames",
         "",
@@ -237,10 +240,6 @@ def extra_sections(z: dict, walt: dict, navsim: dict) -> list[str]:
         v1, v2 = (1e3 * np.median(navsim[f"time_{v}_{key}_s"]) for v in ("v1", "v2"))
         lines.append(f"| {what}, median ms | {v1:.1f} | {v2:.1f} |")
     return lines
-
-
-def _metric_keys() -> list[str]:
-    return [f"{v}_{k}" for v, cols in METRICS.items() for k in cols]
 
 
 def table(rows: list[tuple[str, int, float]], counts: dict) -> str:

@@ -20,8 +20,8 @@ layout is documented in that folder's README and read back by ``harness.py``):
   driving on where the human waits);
 - pairs of proposals of consecutive scenes of a log for the two-frame extended comfort.
 
-Scenes and plans are stamped at most a few microseconds after their world time, where navsim's
-float-seconds time arithmetic is exact (``navsim_time_is_exact``); the world's stamps are kept too.
+Scenes and plans keep the world's own time stamps: walt's scorer restates navsim's float-seconds
+time arithmetic from the scene's start time (``walt.eval.simulate.interpolate_plan``).
 """
 
 from __future__ import annotations
@@ -46,34 +46,6 @@ T0_US = 1_650_000_000_000_000  # the world's first timestamp
 PERTURBATIONS = ("offset", "speed", "stop", "swerve", "depart", "oscillate", "go")
 INJECTIONS = ("static", "crawler", "pedestrian", "late", "single_late", "rear_ender", "edge", *["front_corner"] * 3)
 STATIC_TYPES = ("traffic_cone", "barrier", "generic_object", "czone_sign")
-
-
-# ----------------------------------------------------------------------------------- time stamps
-
-
-def navsim_time_is_exact(t0_us: int) -> bool:
-    """Does navsim's float-seconds time arithmetic land on the exact microseconds from ``t0_us``?
-
-    navsim stamps a plan's poses with nuPlan's ``_get_fixed_timesteps`` (seconds as floats, then
-    ``int(t * 1e6)``) and samples the 10 Hz reference at ``int((arange(0, 4.1, 0.1) + t0_s) * 1e6)``;
-    the truncation puts a knot or a sample 1 us early for most time stamps, which moves the reference
-    by up to ~2e-5 m. walt samples at exact times. The harness uses stamps where both agree.
-    """
-    t0_s = t0_us * 1e-6
-    knots = np.arange(0.0, 4.0, 0.5) + 0.5
-    knots += t0_s
-    samples = np.arange(0.0, 4.0 + 0.1, 0.1)
-    samples += t0_s
-    ok_knots = [int(t * 1e6) for t in knots.tolist()] == [t0_us + 500_000 * (k + 1) for k in range(8)]
-    return ok_knots and [int(t * 1e6) for t in samples] == [t0_us + 100_000 * j for j in range(41)]
-
-
-def exact_time(t0_us: int) -> int:
-    """The first microsecond at or after ``t0_us`` where :func:`navsim_time_is_exact` holds."""
-    t = int(t0_us)
-    while not navsim_time_is_exact(t):
-        t += 1
-    return t
 
 
 # ----------------------------------------------------------------------------------- plan shapes
@@ -128,8 +100,7 @@ def seeded_plans(rng: np.random.Generator, per_kind: int = 10) -> dict[str, np.n
         "plan_kind": np.array(kinds),
         "plan_initial": np.array(initial),
         "plan_poses": np.stack(poses),
-        "plan_world_timestamp_us": world,
-        "plan_timestamp_us": np.array([exact_time(t) for t in world]),
+        "plan_timestamp_us": world,
     }
 
 
@@ -345,8 +316,7 @@ def pack_scene(p: Packer, s: int, cache: dict, seen: np.ndarray, reference: np.n
     p.add("scene_token", cache["token"])
     p.add("scene_log", cache["log_name"])
     p.add("scene_map", cache["map_name"])
-    p.add("scene_world_timestamp_us", int(cache["timestamp_us"]))
-    p.add("scene_timestamp_us", exact_time(int(cache["timestamp_us"])))
+    p.add("scene_timestamp_us", int(cache["timestamp_us"]))
     p.add("ego_state", np.asarray(cache["ego_state"], dtype=np.float64))
     p.add("human", np.asarray(cache["human_trajectory"], dtype=np.float64))
     p.add("past_states", np.asarray(cache["past_human_trajectory"]["states"], dtype=np.float64))

@@ -18,8 +18,8 @@ import shapely
 
 from walt.eval import metrics as m
 from walt.eval.comfort import comfort
-from walt.eval.scene import ScoringScene, box_corners, polygons_from_corners
-from walt.eval.simulate import DT, HEADING, LENGTH, REAR_TO_CENTER, STEPS, WIDTH, X, Y, principal_value, simulate
+from walt.eval.scene import TRACK_STOPPED_SPEED, ScoringScene, box_corners, polygons_from_corners
+from walt.eval.simulate import DT, LENGTH, REAR_TO_CENTER, STEPS, WIDTH, principal_value, simulate
 
 OFFSETS = (0.0, -1.0, 1.0)  # m, lateral offsets of the centerline (left positive)
 SPEED_FRACTIONS = (0.2, 0.4, 0.6, 0.8, 1.0)
@@ -72,7 +72,9 @@ def forecast_scene(scene: ScoringScene) -> ScoringScene:
         scene,
         object_tokens=scene.object_tokens[present],
         object_is_agent=scene.object_is_agent[present],
-        object_stopped=~scene.object_is_agent[present] | (speed <= m.STOPPED_SPEED),
+        # the scorer's NC (nuPlan's is_track_stopped default, as navsim's PDM-Closed scores its proposals);
+        # its IDM leading-agent logic has no threshold (an agent's projected speed, 0 for static objects)
+        object_stopped=~scene.object_is_agent[present] | (speed <= TRACK_STOPPED_SPEED),
         object_polygons=polygons_from_corners(box_corners(poses, sizes)),
         object_centres=centres,
         object_velocities=np.broadcast_to(vel[None], (len(t), n, 2)),
@@ -139,7 +141,12 @@ def idm_proposal(scene: ScoringScene, path: np.ndarray, obstacles, target_speed:
 
 
 def pdm_closed(scene: ScoringScene, speed_limit: float | None = None, idm: IDMConfig = IDMConfig()) -> dict:
-    """The best proposal: ``poses`` (41, 3) global simulated rear-axle poses, its index and scores."""
+    """The best proposal: ``poses`` (41, 3) its global rear-axle IDM poses, its index and scores.
+
+    As navsim's PDM-Closed, the proposals are tracked and scored to choose, but the reference is the
+    chosen proposal's own IDM poses (``PDMGenerator.generate_trajectory``), not its tracked states:
+    the scorer tracks it again like any plan.
+    """
     seen = forecast_scene(scene)
     limit = speed_limit if speed_limit and speed_limit > 0 else FALLBACK_SPEED_LIMIT
     proposals = []
@@ -164,7 +171,7 @@ def pdm_closed(scene: ScoringScene, speed_limit: float | None = None, idm: IDMCo
     score = multiplier * (5 * ep + 5 * ttc + 2 * c) / 12
     k = int(np.argmax(score))
     return {
-        "poses": states[k, :, [X, Y, HEADING]].T.copy(),
+        "poses": refs[k].copy(),
         "proposal": k,
         "offset": OFFSETS[k // len(SPEED_FRACTIONS)],
         "speed": SPEED_FRACTIONS[k % len(SPEED_FRACTIONS)] * limit,

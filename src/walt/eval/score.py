@@ -20,7 +20,7 @@ import shapely
 from walt.eval import metrics as m
 from walt.eval.comfort import comfort, extended_comfort
 from walt.eval.scene import ScoringError, ScoringScene
-from walt.eval.simulate import DT, footprint, simulate, simulate_plans
+from walt.eval.simulate import DT, footprint, sample_reference, simulate, simulate_plans
 
 SEMANTICS = {"v1": "navsim v1.1 PDMS", "v2": "navsim v2.2 EPDMS (one-stage, log replay, human filter)"}
 V1_COLUMNS = ("nc", "dac", "ddc", "ep", "ttc", "c", "pdms")
@@ -117,9 +117,14 @@ def score_scenes(
             f"{len(missing)} scene(s) have no PDM-Closed reference (e.g. {missing[:3]}): run walt-train stage=reference"
         )
     initial = np.stack([s.ego_state for s in scenes])
-    agent = simulate_plans(initial, plans)
-    reference = simulate(initial, np.stack([s.reference for s in scenes]))
-    human = simulate_plans(initial, np.stack([s.human_trajectory for s in scenes])) if "v2" in versions else None
+    # the scenes' start times: navsim stamps and samples plans and the reference in float seconds
+    # from them, truncated to microseconds (``simulate.interpolate_plan``, ``sample_reference``)
+    start = np.array([s.timestamp_us for s in scenes], dtype=np.int64)
+    agent = simulate_plans(initial, plans, start_us=start)
+    reference = simulate(initial, sample_reference(np.stack([s.reference for s in scenes]), start))
+    human = None
+    if "v2" in versions:
+        human = simulate_plans(initial, np.stack([s.human_trajectory for s in scenes]), start_us=start)
     rows = []
     for i, scene in enumerate(scenes):
         row: dict = {"token": scene.token, "log_name": scene.log_name, "timestamp_us": scene.timestamp_us}

@@ -50,13 +50,64 @@ def principal_value(angle: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------ the reference
 
 
-def interpolate_plan(initial_state: np.ndarray, poses: np.ndarray, interval: float = 0.5) -> np.ndarray:
+def _start_times(start_us, batch: int) -> np.ndarray | None:
+    """Scene start times (B,) in integer microseconds, or None."""
+    return None if start_us is None else np.broadcast_to(np.asarray(start_us, dtype=np.int64), (batch,))
+
+
+def _navsim_stamps_us(start_us: np.ndarray, offsets_s: np.ndarray) -> np.ndarray:
+    """(B, N) integer microseconds after each start of ``offsets_s`` (N,) as navsim stamps them.
+
+    navsim works in float seconds: the start is nuPlan's ``TimePoint.time_s`` (``time_us * 1e-6``),
+    the offsets are added to it and the sum goes back to a ``TimePoint`` as ``int(t * 1e6)``, i.e.
+    truncated. At a real start time (~1.6e9 s, where a float second resolves ~0.24 us) that lands
+    1 us early for most offsets.
+    """
+    start_s = start_us.astype(np.float64) * 1e-6
+    stamps = offsets_s[None, :] + start_s[:, None]
+    return (stamps * 1e6).astype(np.int64) - start_us[:, None]
+
+
+def _interpolate_poses(glob: np.ndarray, knots_us: np.ndarray, query_us: np.ndarray) -> np.ndarray:
+    """(B, Q, 3) poses at ``query_us`` (B, Q) from poses ``glob`` (B, K, 3) at ``knots_us`` (B, K): x and y
+    linear in time, the heading unwrapped along the knots, interpolated and wrapped (nuPlan's
+    ``InterpolatedTrajectory``)."""
+    heading = np.unwrap(glob[..., 2], axis=1)  # shortest turn between consecutive poses
+    out = np.empty((len(glob), query_us.shape[1], 3))
+    for k, src in enumerate((glob[..., 0], glob[..., 1], heading)):
+        out[..., k] = np.stack([np.interp(q, t, row) for q, t, row in zip(query_us, knots_us, src, strict=True)])
+    out[..., 2] = principal_value(out[..., 2])
+    return out
+
+
+def _sample_times_us(knots_us: np.ndarray, start_us: np.ndarray | None) -> np.ndarray:
+    """(B, 41) microseconds after the start where the scorer samples a trajectory, clipped to its span.
+
+    navsim (``get_trajectory_as_array``) samples at ``int((0.1 j + t0_s) * 1e6)``, j = 0 ... 40, and
+    clips to the trajectory's first and last time stamps; without a start time: at exact 0.1 j.
+    """
+    offsets_s = np.arange(STEPS + 1) * DT
+    if start_us is None:
+        query = np.broadcast_to(np.round(offsets_s * 1e6).astype(np.int64), knots_us.shape[:1] + offsets_s.shape)
+    else:
+        query = _navsim_stamps_us(start_us, offsets_s)
+    return np.clip(query, knots_us[:, :1], knots_us[:, -1:])
+
+
+def interpolate_plan(initial_state: np.ndarray, poses: np.ndarray, interval: float = 0.5, start_us=None) -> np.ndarray:
     """Global rear-axle reference (B, 41, 3) at 0, 0.1, ..., 4 s from local plans (B, T, 3).
 
     The plan's poses sit at ``interval, 2 interval, ...`` in the initial rear-axle frame; the
     initial pose is prepended, x and y are interpolated linearly in time and the heading along the
     shortest turn between neighbours. Sample times beyond the plan are clipped to its last pose
     (a plan shorter than 4 s stands still at its end); a longer plan is cut at 4 s.
+
+    ``start_us`` (int or (B,) ints), the scene's start time in microseconds: the pose and sample
+    times then follow navsim's arithmetic exactly. navsim stamps the plan's poses with nuPlan's
+    ``_get_fixed_timesteps`` (float seconds ``interval (k + 1) + t0_s``) and ``TimePoint(int(t * 1e6))``,
+    keeps the initial state at ``t0_us`` and samples at ``int((0.1 j + t0_s) * 1e6)`` clipped to the
+    plan's span, so most knots and samples sit 1 us early (up to ~2e-5 m of reference). Without it
+    (``None``): exact times ``interval (k + 1)`` and ``0.1 j``.
     """
     initial_state = np.asarray(initial_state, dtype=np.float64)
     poses = np.asarray(poses, dtype=np.float64)
@@ -64,16 +115,32 @@ def interpolate_plan(initial_state: np.ndarray, poses: np.ndarray, interval: flo
         raise ValueError(f"need initial states (B, 7) and plans (B, T, 3); got {initial_state.shape}, {poses.shape}")
     b, t, _ = poses.shape
     glob = np.concatenate([initial_state[:, None, :3], relative_to_absolute(poses, initial_state[:, :3])], axis=1)
-    times = interval * np.arange(t + 1)
-    # integer microseconds, clipped to the plan's span, as navsim samples an InterpolatedTrajectory
-    query_us = np.clip(np.round(np.arange(STEPS + 1) * DT * 1e6), 0, round(times[-1] * 1e6))
-    times_us = np.round(times * 1e6)
-    heading = np.unwrap(glob[..., 2], axis=1)  # shortest turn between consecutive poses
-    out = np.empty((b, STEPS + 1, 3))
-    for k, src in enumerate((glob[..., 0], glob[..., 1], heading)):
-        out[..., k] = np.stack([np.interp(query_us, times_us, row) for row in src])
-    out[..., 2] = principal_value(out[..., 2])
-    return out
+    start = _start_times(start_us, b)
+    offsets_s = np.arange(t) * interval + interval
+    if start is None:
+        later = np.broadcast_to(np.round(offsets_s * 1e6).astype(np.int64), (b, t))
+    else:
+        later = _navsim_stamps_us(start, offsets_s)
+    knots_us = np.concatenate([np.zeros((b, 1), dtype=np.int64), later], axis=1)  # the initial state at t0
+    return _interpolate_poses(glob, knots_us, _sample_times_us(knots_us, start))
+
+
+def sample_reference(reference: np.ndarray, start_us=None) -> np.ndarray:
+    """A 10 Hz reference (B, 41, 3), poses at exact 0.1 s steps from the start, as the scorer samples it.
+
+    navsim's PDM-Closed trajectory is stamped in integer microseconds (``t0_us + 100000 k``), but
+    ``get_trajectory_as_array`` samples it at ``int((0.1 j + t0_s) * 1e6)``, 1 us early for most
+    start times: each pose is then interpolated 1e-5 of the way back to its predecessor. Without
+    ``start_us`` the poses are returned unchanged.
+    """
+    reference = np.asarray(reference, dtype=np.float64)
+    if reference.ndim != 3 or reference.shape[1:] != (STEPS + 1, 3):
+        raise ValueError(f"reference must be (B, {STEPS + 1}, 3); got {reference.shape}")
+    start = _start_times(start_us, len(reference))
+    if start is None:
+        return reference.copy()
+    knots_us = np.broadcast_to(np.arange(STEPS + 1, dtype=np.int64) * round(DT * 1e6), (len(reference), STEPS + 1))
+    return _interpolate_poses(reference, knots_us, _sample_times_us(knots_us, start))
 
 
 # ------------------------------------------------------------------------------- profiles from poses
@@ -222,9 +289,9 @@ def simulate(initial_state: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return states
 
 
-def simulate_plans(initial_state: np.ndarray, poses: np.ndarray, interval: float = 0.5) -> np.ndarray:
-    """``simulate(initial_state, interpolate_plan(initial_state, poses, interval))``."""
-    return simulate(initial_state, interpolate_plan(initial_state, poses, interval))
+def simulate_plans(initial_state: np.ndarray, poses: np.ndarray, interval: float = 0.5, start_us=None) -> np.ndarray:
+    """``simulate(initial_state, interpolate_plan(initial_state, poses, interval, start_us))``."""
+    return simulate(initial_state, interpolate_plan(initial_state, poses, interval, start_us))
 
 
 def footprint(states: np.ndarray) -> np.ndarray:

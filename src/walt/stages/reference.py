@@ -18,9 +18,12 @@ from walt.utils.io import atomic_write_json
 log = logging.getLogger(__name__)
 # bump when the scorer's numbers change; it keys the reference and eval entries and stamps score files
 # (2: the speed fit's penalty matrix as navsim computes it; 3: nuPlan's 30 deg "ahead" and 0.05 m/s
-# stopped-track thresholds, v2's observation of t = 0 ... 4 s; both checked against navsim's own code)
+# stopped-track thresholds, v2's observation of t = 0 ... 4 s, navsim's microsecond time stamps;
+# all checked against navsim's own code: experiments/results/pdm_exactness/)
 SCORER_VERSION = "walt-pdm-3 (navsim v1.1 PDMS, v2.2 EPDMS)"
-REFERENCE_VERSION = 1  # bump when PDM-Closed's proposals change
+# bump when PDM-Closed's output changes (2: its scorer's 0.05 m/s stopped tracks; the chosen proposal's IDM
+# poses, not their tracked states, as navsim)
+REFERENCE_VERSION = 2
 
 
 def split_metric_cache(cfg: DictConfig) -> Path:
