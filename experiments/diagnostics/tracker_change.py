@@ -50,14 +50,24 @@ def main() -> None:
     ap.add_argument("--store", type=Path, required=True)
     ap.add_argument("--split", default="test")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--world", help="world hash (default: the newest world with eval entries)")
+    ap.add_argument("--references", type=Path, help="npz of the textbook references: read if it exists, else written")
+    ap.add_argument("--references-only", action="store_true", help="compute --references and stop")
     args = ap.parse_args()
-    world, entries = eval_entries(args.store, args.split)
-    world_dir = args.store / "world" / world
+    world, entries = (args.world, {}) if args.references_only else eval_entries(args.store, args.split)
+    world_dir = args.store / "world" / (args.world or world)
     paths = metric_cache_paths(world_dir / "metric_cache" / args.split)
     # this process only (workers=1 below); the module, not walt.eval.simulate the function
     importlib.import_module("walt.eval.simulate").navsim_jerk_matrix = textbook_difference_matrix
-    with tempfile.TemporaryDirectory() as tmp:
-        refs = compute_references(paths, Path(tmp), world_dir / "maps", workers=1)
+    if args.references and args.references.is_file():
+        refs = np.load(args.references)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            refs = compute_references(paths, Path(tmp), world_dir / "maps", workers=1)
+        if args.references:
+            np.savez(args.references, **refs)
+    if args.references_only:
+        return
     references = dict(zip(refs["tokens"].tolist(), refs["poses"], strict=True))
     lines = [
         f"world {world}, split {args.split}, {len(paths)} scenes; scores in %",
