@@ -53,6 +53,7 @@ def main() -> None:
     ap.add_argument("--world", help="world hash (default: the newest world with eval entries)")
     ap.add_argument("--references", type=Path, help="npz of the textbook references: read if it exists, else written")
     ap.add_argument("--references-only", action="store_true", help="compute --references and stop")
+    ap.add_argument("--agents", nargs="*", help="only these agents (default: every entry)")
     args = ap.parse_args()
     world, entries = (args.world, {}) if args.references_only else eval_entries(args.store, args.split)
     world_dir = args.store / "world" / (args.world or world)
@@ -76,6 +77,8 @@ def main() -> None:
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for agent, entry in entries.items():
+        if args.agents and agent not in args.agents:
+            continue
         stored = json.loads((entry / "summary.json").read_text())
         predictions = entry / "predictions" / f"{args.split}.pkl"
         plans = load_predictions(predictions) if predictions.is_file() else agent
