@@ -74,9 +74,9 @@ def main() -> None:
         *[f"| {a} | {b} | {c} | {d:.1f} | {e:.3f} |" for a, b, c, d, e in rows],
     ]
     text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
+    if args.out:  # before printing, so a closed pipe (| head) does not lose the file
         args.out.write_text(text)
+    print(text)
 
 
 if __name__ == "__main__":

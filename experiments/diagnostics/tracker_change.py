@@ -88,9 +88,9 @@ def main() -> None:
         lines.append(f"| {agent} | {a:.2f} | {b:.2f} | {a - b:+.2f} | {c:.2f} | {d:.2f} | {c - d:+.2f} |")
         print(lines[-1], flush=True)
     text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
+    if args.out:  # before printing, so a closed pipe (| head) does not lose the file
         args.out.write_text(text)
+    print(text)
 
 
 if __name__ == "__main__":
