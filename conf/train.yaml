@@ -11,6 +11,8 @@ defaults:
   - eval: default
   - data: embedded
   - trainer: cpu
+  - callbacks: default
+  - logger: tensorboard
   - scale: default
   - experiment: null
   - optional local: default

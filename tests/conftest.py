@@ -35,3 +35,11 @@ def split_specs(openscene_root) -> dict:
         "val": {"logs_dir": str(logs / "trainval"), "logs": VAL_LOGS},
         "test": {"logs_dir": str(logs / "test")},
     }
+
+
+@pytest.fixture(scope="session")
+def tiny_root(tmp_path_factory) -> Path:
+    """The folder whose ``walt-outputs/`` holds the tiny embedded world and stage store that every
+    command-line test shares (``walt_train(tiny_root, ...)``): the world, world model and tokens are
+    built once, and each test adds the stages it needs."""
+    return tmp_path_factory.mktemp("tiny")

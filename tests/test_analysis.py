@@ -72,14 +72,13 @@ def test_the_figure_is_drawn(tmp_path):
 
 
 @pytest.mark.slow
-def test_walt_analyze_on_a_tiny_run(tmp_path_factory):
+def test_walt_analyze_on_a_tiny_run(tiny_root):
     import json
     import subprocess
 
     from helpers import walt_train
 
-    root = tmp_path_factory.getbasetemp() / "stage1"  # the tiny world shared with the CLI tests
-    root.mkdir(exist_ok=True)
+    root = tiny_root
     walt_train(root, "experiment=walt", "eval.progress=false")
     logs = root / "walt-outputs" / "logs"
     exe = Path(sys.executable).parent / "walt-analyze"

@@ -1,7 +1,9 @@
-"""Every shipped config composes, and the data and trainer configs instantiate."""
+"""Every shipped config composes; the data, trainer and every experiment's tasks instantiate from it;
+the code's defaults are the YAML's; derived values are derived and dead keys are gone."""
 
 from pathlib import Path
 
+import hydra
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -10,6 +12,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
 from walt._conf import config_dir
+from walt.experiments import EXPERIMENTS
 
 CONF = Path(config_dir())
 GROUPS = {d.name: sorted(p.stem for p in d.glob("*.yaml")) for d in CONF.iterdir() if d.is_dir()}
@@ -60,7 +63,135 @@ def test_trainers_instantiate(tmp_path, trainer):
 def test_data_config_instantiates_on_real_layout(tmp_path, openscene_root, scale):
     overrides = [f"scale={scale}", "data=navsim", f"paths.openscene={openscene_root}", "data.progress=false"]
     cfg = _compose(tmp_path, overrides)
-    dm = instantiate(cfg.data)
+    dm = instantiate(cfg.data, batch_size=cfg.planner.train.batch_size)
     dm.setup()
     assert set(dm.datasets) == {"train", "test"} and len(dm.datasets["train"]) > 0
-    assert dm.batch_size == cfg.data.batch_size and dm.seed == cfg.seed
+    assert dm.batch_size == cfg.planner.train.batch_size and dm.seed == cfg.seed
+
+
+# ------------------------------------------------------------------------------- configs are the constructors
+
+TERMS = {  # experiment -> (Stage 1 loss terms, Stage 2 loss terms)
+    "raw": (None, {"flow"}),
+    "ae": ({"rec"}, {"flow"}),
+    "jepa": ({"rec", "jepa_pred", "sigreg"}, {"flow"}),
+    "repa": ({"rec", "jepa_pred", "sigreg"}, {"flow", "repa"}),
+    "walt": ({"rec", "walt", "walt_s2t", "walt_t2s"}, {"flow"}),
+    "blind": (None, {"flow"}),
+}
+
+
+def _batch(n=8, grid=8, channels=16):
+    g = torch.Generator().manual_seed(0)
+    future = torch.cumsum(torch.rand(n, 10, 3, generator=g), 1)
+    return {
+        "trajectory": future[:, :8],
+        "history": torch.zeros(n, 4, 3),
+        "future": future,
+        "wm_tokens": torch.randn(n, grid * grid, channels, generator=g),
+        "ego_status": torch.randn(n, 8, generator=g),
+        "scene_idx": torch.arange(n),
+        "log_idx": torch.arange(n) // 2,
+    }
+
+
+def test_the_experiments_are_the_shipped_configs():
+    assert set(EXPERIMENTS) == set(GROUPS["experiment"])
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_builds_its_tasks_at_tiny_scale(tmp_path, experiment):
+    """Each experiment's tasks, from its composed tiny config (no data, no subprocess): the loss
+    terms its objectives return and the weighted totals, against the YAML's weights."""
+    from walt.stages.planner import build_planner
+    from walt.stages.tokenizer import build_task
+    from walt.stages.world_model import model_config
+    from walt.tasks.world_model import WorldModelTask
+
+    cfg = _compose(tmp_path, [f"experiment={experiment}", "scale=tiny"])
+    batch = _batch(channels=16)
+    wm = WorldModelTask(model=model_config(cfg), pos_weight=cfg.world_model.pos_weight, optim={})
+    assert wm.net.cfg.in_channels == 15 and wm.net.cfg.raster == cfg.world_model.grid.size
+    stage1, stage2 = TERMS[experiment]
+    tok_cfg = None
+    if stage1 is not None:
+        task = build_task(cfg, teacher_channels=16)
+        terms, _ = task.objective(task.tokenizer, batch, epoch=0, step=0)
+        assert set(terms.losses) == stage1 and torch.isfinite(terms.total)
+        t = cfg.tokenizer
+        want = t.lambda_rec * terms.losses["rec"]
+        if experiment == "walt":
+            want = want + t.lambda_align * terms.losses["walt"]
+            assert t.lambda_align == 0.1  # the paper's
+        if "sigreg" in stage1:
+            j = t.jepa
+            sigreg = j.lambda_sigreg * j.sigreg_reference_batch / t.train.batch_size
+            want = want + j.lambda_pred * terms.losses["jepa_pred"] + sigreg * terms.losses["sigreg"]
+        torch.testing.assert_close(terms.total, want)
+        tok_cfg = task.tokenizer.config_dict()
+    uses_tokenizer = cfg.planner.target == "latent" or cfg.planner.repa.weight > 0
+    planner = build_planner(cfg, 16, (8, 8), tok_cfg if uses_tokenizer else None)
+    terms = planner.objective(planner.net, planner.target, batch, 0)
+    assert set(terms.losses) == stage2
+    want = terms.losses["flow"] + (cfg.planner.repa.weight * terms.losses["repa"] if "repa" in stage2 else 0)
+    torch.testing.assert_close(terms.total, want)
+    assert planner.target.kind == cfg.planner.target and planner.net.cfg.hidden == cfg.planner.model.hidden
+
+
+def _target_defaults(section) -> dict:
+    """The defaults the code has for the keys a ``_target_`` config sets."""
+    import dataclasses
+
+    from walt.models.planner import PlannerConfig, TrajDiT
+    from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer
+    from walt.world_model.model import BevWorldModel, WorldModelConfig
+
+    config_class = {TrajDiT: PlannerConfig, TrajectoryTokenizer: TokenizerConfig, BevWorldModel: WorldModelConfig}
+    cls = hydra.utils.get_class(section._target_)
+    fields = {f.name: f.default for f in dataclasses.fields(config_class[cls])}
+    return {k: fields[k] for k in section if k != "_target_"}
+
+
+def _signature_defaults(fn, keys) -> dict:
+    import inspect
+
+    params = inspect.signature(fn).parameters
+    return {k: params[k].default for k in keys if params[k].default is not inspect.Parameter.empty}
+
+
+def test_code_defaults_are_the_yaml_defaults(tmp_path):
+    from walt.models.alignment import WALTAlignment
+    from walt.models.jepa import JEPAPredictor
+
+    cfg = _compose(tmp_path)
+    for name in ("tokenizer.model", "planner.model", "world_model.model"):
+        section = OmegaConf.select(cfg, name)
+        yaml = {k: (tuple(v) if isinstance(v, list) else v) for k, v in OmegaConf.to_container(section).items()}
+        for key, default in _target_defaults(section).items():
+            assert yaml[key] == default, f"{name}.{key}: YAML {yaml[key]!r}, code {default!r}"
+    for name, fn in (("tokenizer.align", WALTAlignment), ("tokenizer.jepa.predictor", JEPAPredictor)):
+        section = OmegaConf.to_container(OmegaConf.select(cfg, name))
+        for key, default in _signature_defaults(fn, section).items():
+            assert section[key] == default, f"{name}.{key}: YAML {section[key]!r}, code {default!r}"
+
+
+@pytest.mark.parametrize("key", ["trainer.max_epochs=1", "data.batch_size=8"])
+def test_epochs_and_batch_sizes_have_one_place(tmp_path, key):
+    """Epochs and batch sizes are each stage's (<stage>.train.*): the old global keys are refused."""
+    with pytest.raises(hydra.errors.ConfigCompositionException):
+        _compose(tmp_path, [key])
+
+
+@pytest.mark.parametrize("scale", sorted(GROUPS["scale"]))
+def test_the_world_models_shape_is_derived_from_the_rasteriser(tmp_path, scale):
+    from walt.stages.world_model import model_config
+    from walt.world_model.bev import CHANNELS, DYNAMIC, FUTURE
+
+    cfg = _compose(tmp_path, [f"scale={scale}"])
+    m = model_config(cfg)
+    assert (m["in_channels"], m["out_channels"], m["raster"]) == (
+        len(CHANNELS),
+        len(DYNAMIC) * FUTURE,
+        cfg.world_model.grid.size,
+    )
+    assert not {"in_channels", "out_channels", "raster"} & set(cfg.world_model.model)

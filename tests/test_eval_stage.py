@@ -21,7 +21,7 @@ from hydra.utils import instantiate
 from walt._conf import config_dir
 from walt.eval.split import BatchScorer, metric_cache_paths
 from walt.stages.reference import load_references, split_metric_cache
-from walt.tasks.planner import LatentPlanner
+from walt.tasks.planner import PlannerTask
 
 from helpers import walt_train
 
@@ -42,9 +42,8 @@ def _summaries(root: Path) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def raw_run(tmp_path_factory) -> Path:
-    root = tmp_path_factory.getbasetemp() / "stage1"  # the tiny world shared with the Stage 1/2 tests
-    root.mkdir(exist_ok=True)
+def raw_run(tiny_root) -> Path:
+    root = tiny_root
     walt_train(root, "experiment=raw")
     return root
 
@@ -101,9 +100,7 @@ def test_the_planners_test_step_reports_the_stages_scores(raw_run):
     from walt.stages.planner import planner_entry
 
     cfg = _cfg(raw_run, "experiment=raw")
-    task = LatentPlanner.load_from_checkpoint(
-        planner_entry(cfg.paths.store, cfg).path / "checkpoints" / "last.ckpt", map_location="cpu"
-    )
+    task = PlannerTask.load_from_checkpoint(planner_entry(cfg.paths.store, cfg).checkpoint, map_location="cpu")
     task.attach_scorer(BatchScorer(metric_cache_paths(split_metric_cache(cfg)), load_references(cfg)))
     dm = instantiate(cfg.data, progress=False, batch_size=8)
     dm.setup()

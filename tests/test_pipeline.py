@@ -16,19 +16,17 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from walt._conf import config_dir
+from walt.experiments import EXPERIMENTS
 
 from helpers import walt_train
 
-EXPERIMENTS = ("raw", "ae", "jepa", "repa", "walt", "blind")
 EXE = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
 REPORT = shutil.which("walt-report") or str(Path(sys.executable).parent / "walt-report")
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory) -> Path:
-    root = tmp_path_factory.getbasetemp() / "stage1"  # the tiny world shared with the other CLI tests
-    root.mkdir(exist_ok=True)
-    return root
+def root(tiny_root) -> Path:
+    return tiny_root
 
 
 def _latest_results(root: Path) -> dict:

@@ -16,7 +16,7 @@ from walt.models.planner import PlannerConfig, SingleStreamBlock, TrajDiT, atten
 from walt.models.repa import group_tokens, repa_loss
 from walt.models.targets import TrajectoryTarget
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer
-from walt.tasks.planner import LatentPlanner, REPATrajPlanner, open_loop_errors
+from walt.tasks.planner import PlannerTask, open_loop_errors
 
 TINY = {"hidden": 32, "heads": 2, "dual_blocks": 1, "single_blocks": 1}
 TOK = asdict(TokenizerConfig(hidden=32, depth=1, heads=2))
@@ -40,11 +40,24 @@ def scenes(n: int, m: int = 16, d: int = 8, seed: int = 0) -> dict:
     }
 
 
-def planner(target: str = "raw", **model) -> LatentPlanner:
-    model = {"cond_channels": 8, "cond_grid": (4, 4), "cond_pool": None, **TINY, **model}
+FLOW = {"steps": 10, "sample_seed": 0}
+OPTIM = {
+    "lr": 2e-4,
+    "betas": [0.9, 0.95],
+    "weight_decay": 0.01,
+    "schedule": "cosine",
+    "warmup_steps": 5,
+    "floor": 0.0,
+    "decay_vectors": False,
+}
+
+
+def planner(target: str = "raw", repa: float = 0.0, **model) -> PlannerTask:
+    model = {"_target_": "walt.models.planner.TrajDiT", "cond_channels": 8, "cond_grid": (4, 4), "cond_pool": None}
+    model |= TINY | model
     torch.manual_seed(0)
-    task = LatentPlanner(target, model, TOK if target == "latent" else None, {"steps": 10})
-    return task
+    tok = TOK if target == "latent" or repa > 0 else None
+    return PlannerTask(target, model, FLOW, {"weight": repa, "hidden": 16}, OPTIM, seed=0, tokenizer=tok)
 
 
 # --------------------------------------------------------------------------------------------- flow
@@ -126,6 +139,10 @@ def test_condition_pooling_averages_grid_cells():
         PlannerConfig(num_tokens=8, in_channels=3, cond_channels=1, cond_grid=(4, 4), cond_pool=(3, 3))
     with pytest.raises(ValueError, match="no grid"):
         PlannerConfig(num_tokens=8, in_channels=3, cond_channels=1, cond_grid=None)
+    no_grid = PlannerConfig(
+        num_tokens=8, in_channels=3, cond_channels=1, cond_grid=None, cond_pos=False, cond_pool=None
+    )
+    assert no_grid.num_cond_tokens is None  # as many as the store holds per scene
 
 
 @pytest.mark.parametrize("target", ["raw", "latent"])
@@ -140,7 +157,7 @@ def test_the_planner_overfits_a_handful_of_scenes(target):
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps)))
     task.train()
     for step in range(steps):
-        loss = task.flow_terms(batch, step)["flow"]
+        loss = task.objective(task.net, task.target, batch, step).losses["flow"]
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -189,18 +206,18 @@ def test_open_loop_errors_by_hand():
 
 def test_no_gradient_reaches_the_frozen_tokenizers():
     batch = scenes(4)
-    model = {"cond_channels": 8, "cond_grid": (4, 4), **TINY}
-    latent = LatentPlanner("latent", model, TOK)
-    repa = REPATrajPlanner(model, TOK, {"weight": 0.1, "hidden": 16})
+    latent, repa = planner("latent"), planner("raw", repa=0.1)
     for task in (latent, repa):
         task.train()
-        terms, loss = task.losses(batch)
-        loss.backward()
+        terms = task.objective(task.net, task.target, batch, 0)
+        terms.total.backward()
         (tok,) = task.frozen_tokenizers()
         assert not tok.training
         assert all(p.grad is None and not p.requires_grad for p in tok.parameters())
         assert all(p.grad is not None for p in task.net.parameters() if p.requires_grad)
-    assert float(terms["repa"].detach()) > 0 and all(p.grad is not None for p in repa.projector.parameters())
+    assert float(terms.losses["repa"].detach()) > 0
+    assert all(p.grad is not None for p in repa.objective.projector.parameters())
+    torch.testing.assert_close(terms.total, terms.losses["flow"] + 0.1 * terms.losses["repa"])
 
 
 def test_repa_groups_consecutive_tokens_and_detaches_the_target():

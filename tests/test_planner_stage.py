@@ -16,14 +16,14 @@ from hydra.utils import instantiate
 from walt._conf import config_dir
 from walt.models.tokenizer import load_tokenizer
 from walt.tasks.callbacks import PlanWriter
-from walt.tasks.planner import LatentPlanner, REPATrajPlanner
+from walt.tasks.planner import PlannerTask
 
 from helpers import walt_train
 
-VARIANTS = {  # experiment -> (LightningModule, extra overrides)
-    "walt": (LatentPlanner, []),
-    "repa": (REPATrajPlanner, []),
-    "blind": (LatentPlanner, ["trainer=ddp_cpu"]),
+VARIANTS = {  # experiment -> (the loss terms its objective returns, extra overrides)
+    "walt": ({"flow"}, []),
+    "repa": ({"flow", "repa"}, []),
+    "blind": ({"flow"}, ["trainer=ddp_cpu"]),
 }
 
 
@@ -51,10 +51,9 @@ def _datamodule(root: Path, experiment: str):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", list(VARIANTS))
-def test_stage_2_from_the_command_line(experiment, tmp_path_factory, tmp_path):
-    root = tmp_path_factory.getbasetemp() / "stage1"  # shares the tiny world and tokenizers with Stage 1's tests
-    root.mkdir(exist_ok=True)
-    cls, extra = VARIANTS[experiment]
+def test_stage_2_from_the_command_line(experiment, tiny_root, tmp_path):
+    root = tiny_root
+    terms, extra = VARIANTS[experiment]
     walt_train(root, f"experiment={experiment}", *extra)
     entry, tok_entry = _entries(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())
@@ -66,8 +65,10 @@ def test_stage_2_from_the_command_line(experiment, tmp_path_factory, tmp_path):
     assert len(plans) == metrics["val_scenes"]
     assert all(p.shape == (8, 3) and p.dtype == np.float32 and np.isfinite(p).all() for p in plans.values())
 
-    # the checkpoint loads back as its own class and reproduces the stored plans
-    task = cls.load_from_checkpoint(entry / "checkpoints" / "last.ckpt", map_location="cpu").eval()
+    # the checkpoint loads back with its objective and reproduces the stored plans
+    task = PlannerTask.load_from_checkpoint(entry / "checkpoints" / "last.ckpt", map_location="cpu").eval()
+    batch = _datamodule(root, experiment).dataset("val").__getitems__([0, 1])
+    assert set(task.objective(task.net, task.target, batch, 0).losses) == terms
     for tok in task.frozen_tokenizers():  # the Stage 1 tokenizer travels in the checkpoint, unchanged
         ref = load_tokenizer(tok_entry / "tokenizer.pt").state_dict()
         assert all(torch.equal(v, ref[k]) for k, v in tok.state_dict().items())

@@ -14,8 +14,9 @@ import torch.multiprocessing as mp
 
 from walt.models.alignment import WALTAlignment, retrieval_accuracy, token_pair_similarity
 from walt.models.jepa import gaussian_expectation, random_directions, sigreg, sigreg_global, windows
+from walt.models.objectives import TokenizerObjective
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer, load_tokenizer
-from walt.tasks.tokenizer import JEPATrajPretraining, TokenizerPretraining, trajectory_errors
+from walt.tasks.tokenizer import trajectory_errors
 
 from helpers import walt_train
 
@@ -166,23 +167,33 @@ def test_windows_are_in_the_anchors_frame():
     torch.testing.assert_close(w0, w3, rtol=0, atol=1e-9)
 
 
-def test_jepa_offsets_and_anchors_stay_in_range():
-    task = JEPATrajPretraining(
-        model={"hidden": 16, "depth": 1, "heads": 2},
-        jepa={
-            "lambda_pred": 1.0,
-            "lambda_sigreg": 5e-4,
-            "sigreg_reference_batch": 128,
-            "slices": 8,
-            "knots": 17,
-            "t_max": 3.0,
-            "predictor": {"hidden": 16, "depth": 1, "heads": 2},
-        },
+def _objective(kind: str, **tokenizer) -> TokenizerObjective:
+    jepa = {
+        "lambda_pred": 1.0,
+        "lambda_sigreg": 5e-4,
+        "sigreg_reference_batch": 128,
+        "slices": 8,
+        "knots": 17,
+        "t_max": 3.0,
+        "predictor": {"hidden": 16, "depth": 1, "heads": 2},
+    }
+    return TokenizerObjective(
+        kind,
+        TokenizerConfig(hidden=16, depth=1, heads=2, **tokenizer),
+        lambda_rec=1.0,
+        lambda_align=0.0,
+        align={},
+        jepa=jepa,
+        seed=3,
         global_batch=256,
     )
-    assert task.sigreg_weight == pytest.approx(5e-4 * 128 / 256)
+
+
+def test_jepa_offsets_and_anchors_stay_in_range():
+    objective = _objective("jepa")
+    assert objective.sigreg_weight == pytest.approx(5e-4 * 128 / 256)
     batch = {"scene_idx": torch.arange(2000), "history": torch.zeros(2000, 4, 3), "future": torch.zeros(2000, 10, 3)}
-    early, late, offset = task.jepa_windows(batch)
+    early, late, offset = objective.jepa_windows(batch, epoch=0)
     assert early.shape == late.shape == (2000, 8, 3)
     assert set(offset.tolist()) == {1, 2, 3, 4, 5}
 
@@ -202,10 +213,10 @@ def _smooth_trajectories(n, seed=0):
 
 
 def test_semantic_masking_only_before_decoding():
-    task = TokenizerPretraining(model={"hidden": 16, "depth": 1, "heads": 2, "p_sem": 0.5}, seed=3)
-    mask = task.mask_random.bernoulli(0.5, 0, torch.arange(20000))
+    objective = _objective("ae", p_sem=0.5)
+    mask = objective.mask_random.bernoulli(0.5, 0, torch.arange(20000))
     assert abs(float(mask.double().mean()) - 0.5) < 0.02
-    tok = task.tokenizer
+    tok = TrajectoryTokenizer(TokenizerConfig(hidden=16, depth=1, heads=2, p_sem=0.5))
     traj = _smooth_trajectories(6)
     everything = torch.ones(6, dtype=torch.bool)
     out = tok(traj, everything)
@@ -251,10 +262,9 @@ def _tokenizer_entry(root: Path, objective: str) -> Path:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["walt", "jepa"])
-def test_stage_1_from_the_command_line(experiment, tmp_path_factory):
+def test_stage_1_from_the_command_line(experiment, tiny_root):
     """walt in one process, jepa in two spawned DDP processes (gloo)."""
-    root = tmp_path_factory.getbasetemp() / "stage1"
-    root.mkdir(exist_ok=True)
+    root = tiny_root
     walt_train(root, f"experiment={experiment}", *(["trainer=ddp_cpu"] if experiment == "jepa" else []))
     entry = _tokenizer_entry(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())["metrics"]
@@ -268,10 +278,9 @@ def test_stage_1_from_the_command_line(experiment, tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_stage_1_resumes_a_build_interrupted_after_its_last_epoch(tmp_path_factory):
+def test_stage_1_resumes_a_build_interrupted_after_its_last_epoch(tiny_root):
     """The checkpoint of the last epoch is there but nothing after it: the rerun validates it again."""
-    root = tmp_path_factory.getbasetemp() / "stage1"
-    root.mkdir(exist_ok=True)
+    root = tiny_root
     walt_train(root, "experiment=walt")
     entry = _tokenizer_entry(root, "walt")
     before = json.loads((entry / "metrics.json").read_text())["metrics"]

@@ -20,8 +20,7 @@ index_dir: ${paths.store}/index
 token_store: ${walt_tokens:}            # wm_tokens in every sample, from the token store
 token_store_hash: ${walt_world_model_hash:}   # the store must come from this run's world model
 shuffle_tokens: false   # the blind control: each scene gets another scene's tokens (experiment=blind)
-batch_size: 64
-eval_batch_size: null
+eval_batch_size: null   # global val/test batch; null: the training stage's batch size
 num_workers: 0
 num_history_frames: 4
 num_future_frames: 10

@@ -21,8 +21,7 @@ index_dir: ${paths.store}/index
 token_store: null           # a token store of your world model (README "Using your own world model")
 token_store_hash: null
 shuffle_tokens: false   # the blind control: each scene gets another scene's tokens (experiment=blind)
-batch_size: 64          # global batch; each of R ranks loads batch_size / R
-eval_batch_size: null   # null: batch_size
+eval_batch_size: null   # global val/test batch; null: the training stage's batch size
 num_workers: 0
 num_history_frames: 4   # navsim SceneFilter
 num_future_frames: 10

@@ -1,7 +1,8 @@
 # Stage 2: the rectified-flow planner (walt.models.planner.TrajDiT, walt.models.flow.RectifiedFlow).
 # (paper) marks the WALT paper's values, (Epona) Epona's TrajDiT, (REPA) REPA's, the rest are ours.
 target: null                # raw | latent, set by the experiment
-model:
+model:                      # the network: walt.models.planner.PlannerConfig's fields (the token shapes
+  _target_: walt.models.planner.TrajDiT   # and the condition's width and grid come from the data)
   hidden: 128               # 1024 (Epona) at scale=paper
   heads: 4                  # 8 (Epona)
   dual_blocks: 2            # 1 (Epona)
@@ -18,13 +19,16 @@ flow:
 repa:
   weight: 0.0               # 0.1 for repa (paper)
   hidden: 512               # projector MLP width (2048 in REPA)
-train:
-  epochs: 20
-  batch_size: 64            # global
-  eval_batch_size: 256      # planning the val split after training
+optim:                      # walt.models.optim.OptimConfig
   lr: 2.0e-4
   betas: [0.9, 0.95]        # (Epona)
   weight_decay: 0.01        # (Epona)
+  schedule: cosine          # cosine to `floor` after a linear warm-up (or constant after it)
   warmup_steps: 200
-  schedule: cosine          # cosine to zero after a linear warm-up (or constant)
+  floor: 0.0
+  decay_vectors: false      # no decay on biases, norms and the condition's positional embeddings
+train:                      # the only place for Stage 2's epochs and batch size
+  epochs: 20
+  batch_size: 64            # global
+  eval_batch_size: 256      # planning the val split after training
   val_every: 5              # epochs between validations (sampled plans, open-loop errors)

@@ -1,7 +1,6 @@
 # @package _global_
 # The embedded default: minutes on 2 CPU cores. Each component adds its default preset here.
 data:
-  batch_size: 64
   num_workers: 0   # the index serves batches faster in-process than worker processes on 2 cores
 world:
   logs: {train: 2000, val: 200, test: 400}

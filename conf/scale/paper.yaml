@@ -1,14 +1,13 @@
 # @package _global_
 # Paper scale, for GPUs. Each component adds its paper preset here.
 data:
-  batch_size: 256
   num_workers: 8
   index_workers: 8
 world:
   logs: {train: 12000, val: 1000, test: 2000}
 world_model:
   grid: {size: 128, resolution: 0.5, x_min: -16.0}
-  model: {raster: 128, grid: 8, width: 64, d_model: 256, layers: 4, heads: 8}
+  model: {grid: 8, width: 64, d_model: 256, layers: 4, heads: 8}
   train: {epochs: 30, batch_size: 256}
 tokenizer:
   model: {hidden: 256, depth: 4, heads: 8}
@@ -17,7 +16,8 @@ tokenizer:
 planner:   # Epona's TrajDiT: 1 dual + 1 single block, hidden 1024, 8 heads; every world-model token
   model: {hidden: 1024, heads: 8, dual_blocks: 1, single_blocks: 1, cond_pool: null}
   repa: {hidden: 2048}
-  train: {epochs: 20, batch_size: 256, lr: 1.0e-4, warmup_steps: 1000}
+  optim: {lr: 1.0e-4, warmup_steps: 1000}
+  train: {epochs: 20, batch_size: 256}
 eval:
   workers: 2
   plan_batch_size: 256

@@ -1,10 +1,8 @@
 # @package _global_
 # Seconds-long runs for tests and smoke checks. Each component adds its tiny preset here.
 data:
-  batch_size: 16
   num_workers: 0
 trainer:
-  max_epochs: 1
   log_every_n_steps: 1
 world:
   logs: {train: 12, val: 6, test: 6}
@@ -21,7 +19,8 @@ tokenizer:
 planner:
   model: {hidden: 32, heads: 2, dual_blocks: 1, single_blocks: 1}
   repa: {hidden: 32}
-  train: {epochs: 2, batch_size: 16, eval_batch_size: 64, warmup_steps: 5, val_every: 1}
+  optim: {warmup_steps: 5}
+  train: {epochs: 2, batch_size: 16, eval_batch_size: 64, val_every: 1}
 eval:
   workers: 1          # the tiny test split is scored faster in-process than by spawning workers
   plan_batch_size: 64

@@ -1,7 +1,8 @@
 # Stage 1: the dual-branch trajectory tokenizer (walt.models.tokenizer) and its objective.
 # (paper) marks the WALT paper's values, (LeWM) LeWorldModel's, the rest are ours.
 objective: null             # ae | walt | jepa, set by the experiment (raw and blind have no Stage 1)
-model:
+model:                      # the network: walt.models.tokenizer.TokenizerConfig's fields
+  _target_: walt.models.tokenizer.TrajectoryTokenizer
   num_poses: 8              # P (paper)
   num_tokens: 2             # K, q = P / K = 4 (paper)
   sem_channels: 24          # (paper)
@@ -24,8 +25,14 @@ jepa:
   knots: 17                 # (LeWM)
   t_max: 3.0                # (LeWM)
   predictor: {hidden: 128, depth: 2, heads: 4}
-train:
+optim:                      # walt.models.optim.OptimConfig
+  lr: 1.0e-4                # constant (paper)
+  betas: [0.9, 0.999]       # AdamW (torch's default)
+  weight_decay: 0.01
+  schedule: constant
+  warmup_steps: 0
+  floor: 0.0
+  decay_vectors: false      # no decay on biases, norms, the logit scale and positional embeddings
+train:                      # the only place for Stage 1's epochs and batch size
   epochs: 30
   batch_size: 128           # global
-  lr: 1.0e-4                # constant (paper)
-  weight_decay: 0.01        # AdamW

@@ -1,4 +1,5 @@
-# lightning.pytorch.Trainer arguments shared by every training stage.
+# lightning.pytorch.Trainer arguments shared by every training stage. Epochs are each stage's own
+# (world_model.train.epochs, tokenizer.train.epochs, planner.train.epochs), not set here.
 _target_: lightning.pytorch.Trainer
 default_root_dir: ${paths.output_dir}
 accelerator: cpu
@@ -6,7 +7,6 @@ devices: 1
 num_nodes: 1
 strategy: auto
 precision: 32-true
-max_epochs: 10
 log_every_n_steps: 10
 deterministic: false
 enable_progress_bar: true

@@ -3,9 +3,26 @@
 kind: embedded
 name: walt-bev-world-model
 seed: 0                     # world_model.seed: one frozen teacher for every variant and seed of a grid
-grid: {size: 64, resolution: 1.0, x_min: -16.0}   # 64 x 64 m, 16 m behind to 48 m ahead of the rear axle
-model: {in_channels: 15, out_channels: 12, raster: 64, grid: 8, width: 16, d_model: 128, layers: 2, heads: 4}
-train: {epochs: 4, batch_size: 64, lr: 1.0e-3, weight_decay: 0.01, pos_weight: 5.0, warmup_steps: 50}
+grid: {size: 64, resolution: 1.0, x_min: -16.0}   # 64 x 64 px of 1 m, 16 m behind to 48 m ahead of the rear axle
+model:                      # walt.world_model.model.WorldModelConfig's fields; in_channels, out_channels and
+  _target_: walt.world_model.model.BevWorldModel  # raster come from the rasteriser and `grid`
+  grid: 8                   # tokens per side: M = 64
+  width: 16
+  d_model: 128              # d_w
+  layers: 2
+  heads: 4
+pos_weight: 5.0             # BCE weight of the (rare) occupied future pixels
+optim:                      # walt.models.optim.OptimConfig
+  lr: 1.0e-3
+  betas: [0.9, 0.999]
+  weight_decay: 0.01
+  schedule: cosine          # to 5% of the peak after a linear warm-up
+  warmup_steps: 50
+  floor: 0.05
+  decay_vectors: true       # decay every parameter
+train:                      # the only place for the world model's epochs and batch size
+  epochs: 4
+  batch_size: 64
 workers: 2                  # processes rendering the BEV rasters
 num_workers: 0              # DataLoader workers while pretraining
 progress: true

@@ -13,10 +13,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+from hydra.utils import instantiate
 from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
-from walt.models.planner import PlannerConfig, TrajDiT
+from walt.models.planner import TrajDiT
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer
 
 
@@ -56,12 +57,13 @@ def head_flops(
     tokenizer: TokenizerConfig,
     num_poses: int = 8,
 ) -> HeadFlops:
-    """Per-sample FLOPs of the planner (``model``: ``PlannerConfig`` fields) for both targets."""
+    """Per-sample FLOPs of the planner (``model``: its config, ``_target_`` and arguments, as
+    ``planner.model``; without ``_target_``, ``TrajDiT``) for both targets."""
+    model = {"_target_": f"{TrajDiT.__module__}.{TrajDiT.__qualname__}"} | dict(model)
     with torch.device("meta"):
         common = dict(model, cond_channels=cond_channels, cond_grid=cond_grid)
-        raw = TrajDiT(PlannerConfig(num_tokens=num_poses, in_channels=3, **common)).eval()
-        latent = TrajDiT(PlannerConfig(num_tokens=tokenizer.num_tokens, in_channels=tokenizer.channels, **common))
-        latent.eval()
+        raw = instantiate(common, num_tokens=num_poses, in_channels=3).eval()
+        latent = instantiate(common, num_tokens=tokenizer.num_tokens, in_channels=tokenizer.channels).eval()
         tok = TrajectoryTokenizer(tokenizer).eval()
         t = torch.empty(1)
         wm = torch.empty(1, cond_tokens, cond_channels)

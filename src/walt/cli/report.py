@@ -11,47 +11,32 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-ORDER = ("raw", "ae", "jepa", "repa", "walt", "blind")
-V1 = (("NC", "nc"), ("DAC", "dac"), ("EP", "ep"), ("TTC", "ttc"), ("C", "c"), ("PDMS", "pdms"))
-V2 = (
-    ("NC", "nc"),
-    ("DAC", "dac"),
-    ("DDC", "ddc"),
-    ("TLC", "tlc"),
-    ("EP", "ep"),
-    ("TTC", "ttc"),
-    ("LK", "lk"),
-    ("HC", "hc"),
-    ("EC", "ec"),
-    ("EPDMS", "epdms"),
-)
+from walt.eval.score import TABLE_COLUMNS
+from walt.experiments import BASELINE, CONTROL, EXPERIMENTS
+from walt.stages.results import RunResult, read_results
+
+COLUMNS = {"pdms": TABLE_COLUMNS["v1"], "epdms": TABLE_COLUMNS["v2"]}
 
 
-def find_results(root: Path) -> list[dict]:
-    runs = []
-    for path in sorted(root.rglob("results.json")):
-        r = json.loads(path.read_text())
-        scored = r.get("pdms", {}).get("pdms") is not None and r.get("epdms", {}).get("epdms") is not None
-        if scored and r.get("experiment"):  # runs scored with both versions (eval.version=both)
-            r["_path"] = str(path)
-            runs.append(r)
+def find_results(root: Path) -> list[RunResult]:
+    """The runs below ``root`` scored with both versions (eval.version=both)."""
+    try:
+        runs = [r for r in read_results(root) if r.scored and r.experiment]
+    except FileNotFoundError:
+        runs = []
     if not runs:
         raise SystemExit(f"{root}: no results.json with scores below it (run walt-train -m experiment=... first)")
     return runs
 
 
-def _latest_per_key(runs: list[dict]) -> dict[tuple[str, int], dict]:
+def _latest_per_key(runs: list[RunResult]) -> dict[tuple[str, int], RunResult]:
     """One run per (experiment, seed): a rerun of the same configuration replaces an earlier one."""
-    out = {}
-    for r in sorted(runs, key=lambda r: r["_path"]):
-        out[(r["experiment"], int(r["seeds"]["seed"]))] = r
-    return out
+    return {(r.experiment, r.seed): r for r in sorted(runs, key=lambda r: r.path)}
 
 
 def _fmt(values: list[float]) -> str:
@@ -59,10 +44,8 @@ def _fmt(values: list[float]) -> str:
     return f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else f"{v.mean():.1f}"
 
 
-def _scenes(run: dict) -> dict[str, dict]:
-    store = Path(run["config"]["paths"]["store"])
-    path = store / "eval" / run["stage_hashes"]["eval"] / "scenes.csv"
-    with open(path) as f:
+def _scenes(run: RunResult) -> dict[str, dict]:
+    with open(run.entry("eval").scenes) as f:
         return {row["token"]: row for row in csv.DictReader(f)}
 
 
@@ -71,9 +54,9 @@ def paired_difference(
 ) -> tuple[float, float, float, int] | None:
     """Mean (variant - raw) over (seed, scene) pairs and a 95% bootstrap interval resampling logs."""
     diffs, logs = [], []
-    seeds = sorted(s for (e, s) in runs if e == variant and ("raw", s) in runs)
+    seeds = sorted(s for (e, s) in runs if e == variant and (BASELINE, s) in runs)
     for s in seeds:
-        a, b = _scenes(runs[(variant, s)]), _scenes(runs[("raw", s)])
+        a, b = _scenes(runs[(variant, s)]), _scenes(runs[(BASELINE, s)])
         for token, row in a.items():
             if token in b:
                 diffs.append(float(row[column]) - float(b[token][column]))
@@ -93,7 +76,8 @@ def paired_difference(
 
 def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
     runs = _latest_per_key(find_results(root))
-    experiments = [e for e in ORDER if any(k[0] == e for k in runs)] + sorted({e for e, _ in runs} - set(ORDER))
+    found = {e for e, _ in runs}
+    experiments = [e for e in EXPERIMENTS if e in found] + sorted(found - set(EXPERIMENTS))
     by_exp = defaultdict(list)
     for (e, _), r in sorted(runs.items()):
         by_exp[e].append(r)
@@ -104,19 +88,17 @@ def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
         f"{n_scenes} scenes; scores in %, mean ± std over seeds (n = number of seeds).",
         "",
     ]
-    for title, key, cols in (
-        ("Table 3 — NAVSIM v1.1 (PDMS)", "pdms", V1),
-        ("Table 2 — NAVSIM v2.2 (EPDMS, one-stage)", "epdms", V2),
-    ):
-        lines += [f"## {title}", "", "| variant | n | " + " | ".join(c for c, _ in cols) + " |"]
+    for title, key in (("Table 3 — NAVSIM v1.1 (PDMS)", "pdms"), ("Table 2 — NAVSIM v2.2 (EPDMS, one-stage)", "epdms")):
+        cols = COLUMNS[key]
+        lines += [f"## {title}", "", "| variant | n | " + " | ".join(c.upper() for c in cols) + " |"]
         lines.append("|---|---:|" + "---:|" * len(cols))
         for e in experiments:
             rs = by_exp[e]
-            lines.append(f"| {e} | {len(rs)} | " + " | ".join(_fmt([r[key][k] for r in rs]) for _, k in cols) + " |")
+            lines.append(f"| {e} | {len(rs)} | " + " | ".join(_fmt([r[key][k] for r in rs]) for k in cols) + " |")
         for base in ("human", "constant_velocity"):  # the same for every run of a world
             scores = next((r["baselines"][base][key] for r in runs.values() if base in r.get("baselines", {})), None)
             if scores:
-                lines.append(f"| {base} | – | " + " | ".join(f"{100 * scores[k]:.1f}" for _, k in cols) + " |")
+                lines.append(f"| {base} | – | " + " | ".join(f"{100 * scores[k]:.1f}" for k in cols) + " |")
         lines.append("")
     lines += [
         "## Paired difference to raw (same seed, same scene)",
@@ -127,7 +109,7 @@ def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
         "|---|---:|---:|---|---:|---|",
     ]
     for e in experiments:
-        if e == "raw":
+        if e == BASELINE:
             continue
         d1 = paired_difference(runs, e, "v1_pdms", n_boot, seed)
         d2 = paired_difference(runs, e, "v2_epdms", n_boot, seed)
@@ -161,7 +143,7 @@ def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
             f"{f['latent_step'] / 1e6:.2f} | {f['decoder'] / 1e6:.2f} | {f['latent_step_with_decoder'] / 1e6:.2f} | "
             f"{100 * f['reduction']:.1f}% |"
         )
-    raw, blind = by_exp.get("raw"), by_exp.get("blind")
+    raw, blind = by_exp.get(BASELINE), by_exp.get(CONTROL)
     if raw and blind:
         gap = 100 * (np.mean([r["pdms"]["pdms"] for r in raw]) - np.mean([r["pdms"]["pdms"] for r in blind]))
         if gap > 0:

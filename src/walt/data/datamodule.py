@@ -30,7 +30,8 @@ class WaltDataModule(L.LightningDataModule):
         splits: ``{name: SplitSpec fields or None}`` for ``train``, ``val``, ``test``; a ``None``
             split is absent. The splits must not share a log.
         index_dir: where scene-index caches are kept (``None``: no cache).
-        batch_size: the *global* training batch; each of R ranks loads ``batch_size / R``.
+        batch_size: the *global* training batch; each of R ranks loads ``batch_size / R``. A training
+            stage passes its own (``<stage>.train.batch_size``); without one, only the datasets serve.
         eval_batch_size: global batch for val/test (default: ``batch_size``).
         num_workers: DataLoader worker processes per rank.
         num_history_frames, num_future_frames, has_route: navsim's scene filter.
@@ -49,7 +50,7 @@ class WaltDataModule(L.LightningDataModule):
         self,
         splits: Mapping[str, Mapping[str, Any] | SplitSpec | None],
         index_dir: str | None = None,
-        batch_size: int = 64,
+        batch_size: int | None = None,
         eval_batch_size: int | None = None,
         num_workers: int = 0,
         num_history_frames: int = 4,
@@ -85,8 +86,8 @@ class WaltDataModule(L.LightningDataModule):
                     "evaluation pairs adjacent scenes; narrow it with `logs` or `tokens` instead"
                 )
         self.index_dir = index_dir
-        self.batch_size = int(batch_size)
-        self.eval_batch_size = int(eval_batch_size or batch_size)
+        self.batch_size = None if batch_size is None else int(batch_size)
+        self.eval_batch_size = eval_batch_size or batch_size
         self.num_workers = int(num_workers)
         self.scene_filter = SceneFilter(num_history_frames, num_future_frames, None, has_route)
         self.policy = ReadPolicy(strict, skip_bad, skip_irregular, spacing_tolerance_s)
@@ -147,10 +148,15 @@ class WaltDataModule(L.LightningDataModule):
             return 1, 0
         return trainer.world_size, trainer.global_rank
 
-    def _per_rank(self, global_batch: int, world: int, what: str) -> int:
-        if global_batch % world:
+    def _per_rank(self, global_batch: int | None, world: int, what: str) -> int:
+        if global_batch is None:
+            raise ValueError(
+                f"{what} is not set: a training stage sets it from its <stage>.train.batch_size "
+                "(or pass WaltDataModule(batch_size=...))"
+            )
+        if int(global_batch) % world:
             raise ValueError(f"{what}={global_batch} is not divisible by the {world} ranks")
-        return global_batch // world
+        return int(global_batch) // world
 
     def dataset(self, split: str) -> SceneDataset:
         if split not in self.datasets:
@@ -175,7 +181,7 @@ class WaltDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         world, rank = self._world()
-        per_rank = self._per_rank(self.batch_size, world, "data.batch_size")
+        per_rank = self._per_rank(self.batch_size, world, "the training batch_size")
         sampler = GlobalPermutationSampler(self.dataset("train"), per_rank, world, rank, self.seed)
         return self._loader("train", per_rank, sampler)
 

@@ -25,6 +25,10 @@ from walt.eval.simulate import DT, footprint, sample_reference, simulate, simula
 SEMANTICS = {"v1": "navsim v1.1 PDMS", "v2": "navsim v2.2 EPDMS (one-stage, log replay, human filter)"}
 V1_COLUMNS = ("nc", "dac", "ddc", "ep", "ttc", "c", "pdms")
 V2_COLUMNS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "epdms")
+TABLE_COLUMNS = {  # the paper's tables: Table 3 (v1.1; DDC is not a v1.1 column there) and Table 2 (v2.2)
+    "v1": tuple(c for c in V1_COLUMNS if c != "ddc"),
+    "v2": V2_COLUMNS,
+}
 FILTERED = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")  # the human filter's columns (never EC)
 EC_MAX_GAP_S = 0.55
 

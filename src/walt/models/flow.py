@@ -42,10 +42,17 @@ class RectifiedFlow:
         t = t.to(z.dtype).reshape(-1, *([1] * (z.dim() - 1)))
         return (1 - t) * eps + t * z
 
+    def training_pair(
+        self, z: torch.Tensor, eps: torch.Tensor, t: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(z_t, t, target velocity z - eps), in z's dtype: what the network sees and regresses."""
+        eps = eps.to(z)
+        return self.interpolate(z, eps, t), t.to(z.dtype), z - eps
+
     def loss(self, velocity: Velocity, z: torch.Tensor, t: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         """MSE between ``velocity(z_t, t)`` and the target z - eps."""
-        z_t = self.interpolate(z, eps.to(z.dtype), t)
-        return F.mse_loss(velocity(z_t, t.to(z.dtype)), z - eps.to(z.dtype))
+        z_t, t, target = self.training_pair(z, eps, t)
+        return F.mse_loss(velocity(z_t, t), target)
 
     # ------------------------------------------------------------------ sampling
 

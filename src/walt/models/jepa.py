@@ -77,6 +77,9 @@ class JEPAPredictor(nn.Module):
         self.out = nn.Sequential(nn.LayerNorm(hidden), nn.Linear(hidden, channels))
         nn.init.trunc_normal_(self.pos, std=0.02)
 
+    def no_weight_decay(self) -> set[str]:
+        return {"pos"}
+
     def forward(self, z_sem: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
         c = self.offset(offset)  # (B, H)
         x = self.inp(z_sem) + self.pos  # (B, K, H)

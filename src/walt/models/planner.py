@@ -41,7 +41,7 @@ class PlannerConfig:
     mlp_ratio: float = 4.0
     qkv_bias: bool = True
     cond_pos: bool = True  # learned 2-D positional embedding of the condition's grid cells
-    cond_pool: tuple[int, int] | None = None  # average-pool the condition grid to (h, w) first
+    cond_pool: tuple[int, int] | None = (4, 4)  # average-pool the condition grid to (h, w) first (None: not)
     ego_channels: int = 8  # 0: no ego-status token
     rope_theta: float = 10000.0
 
@@ -66,9 +66,12 @@ class PlannerConfig:
         return self.cond_pool or self.cond_grid
 
     @property
-    def num_cond_tokens(self) -> int:
-        """Condition tokens the blocks see: the (pooled) grid plus the ego token."""
-        return (self.grid[0] * self.grid[1] if self.grid else -1) + (self.ego_channels > 0)
+    def num_cond_tokens(self) -> int | None:
+        """Condition tokens the blocks see: the (pooled) grid plus the ego token (``None`` without a
+        grid: then it is however many tokens the store holds per scene)."""
+        if self.grid is None:
+            return None
+        return self.grid[0] * self.grid[1] + (self.ego_channels > 0)
 
 
 def _pair(v) -> tuple[int, int] | None:
@@ -110,6 +113,9 @@ class ConditionEncoder(nn.Module):
             nn.init.trunc_normal_(self.row, std=0.02)
             nn.init.trunc_normal_(self.col, std=0.02)
         self.ego = nn.Linear(cfg.ego_channels, cfg.hidden) if cfg.ego_channels else None
+
+    def no_weight_decay(self) -> set[str]:
+        return {"row", "col"} if self.cfg.cond_pos else set()
 
     def pool(self, tokens: torch.Tensor) -> torch.Tensor:
         if self.cfg.cond_pool is None:
@@ -265,11 +271,13 @@ class FinalLayer(nn.Module):
 
 
 class TrajDiT(nn.Module):
-    """Velocity of the trajectory tokens z_t (B, L, C) at flow time t, given the condition."""
+    """Velocity of the trajectory tokens z_t (B, L, C) at flow time t, given the condition.
 
-    def __init__(self, cfg: PlannerConfig):
+    ``TrajDiT(cfg)`` or ``TrajDiT(**fields of PlannerConfig)`` (a Hydra ``_target_``)."""
+
+    def __init__(self, cfg: PlannerConfig | None = None, **fields):
         super().__init__()
-        self.cfg = cfg
+        self.cfg = cfg = cfg if cfg is not None else PlannerConfig(**fields)
         self.traj_in = nn.Linear(cfg.in_channels, cfg.hidden)
         self.time_in = TimestepEmbedder(cfg.hidden)
         self.cond_in = ConditionEncoder(cfg)

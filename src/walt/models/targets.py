@@ -14,16 +14,15 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from walt.experiments import TARGETS
 from walt.models.tokenizer import TrajectoryTokenizer
-
-KINDS = ("raw", "latent")
 
 
 class TrajectoryTarget(nn.Module):
     def __init__(self, kind: str, tokenizer: TrajectoryTokenizer | None = None, num_poses: int = 8):
         super().__init__()
-        if kind not in KINDS:
-            raise ValueError(f"unknown planner target {kind!r}; expected one of {KINDS}")
+        if kind not in TARGETS:
+            raise ValueError(f"unknown planner target {kind!r}; expected one of {TARGETS}")
         if (kind == "latent") != (tokenizer is not None):
             raise ValueError("a latent target needs the Stage 1 tokenizer, a raw target none")
         self.kind = kind

@@ -58,9 +58,11 @@ def _mlp(c_in: int, hidden: int, c_out: int) -> nn.Sequential:
 
 
 class TrajectoryTokenizer(nn.Module):
-    def __init__(self, cfg: TokenizerConfig):
+    """``TrajectoryTokenizer(cfg)`` or ``TrajectoryTokenizer(**fields of TokenizerConfig)`` (a Hydra ``_target_``)."""
+
+    def __init__(self, cfg: TokenizerConfig | None = None, **fields):
         super().__init__()
-        self.cfg = cfg
+        self.cfg = cfg = cfg if cfg is not None else TokenizerConfig(**fields)
         p, h = cfg.num_poses, cfg.hidden
         self.register_buffer("mean", torch.zeros(p, 3))
         self.register_buffer("std", torch.ones(p, 3))
@@ -76,6 +78,9 @@ class TrajectoryTokenizer(nn.Module):
         self.head = nn.Sequential(nn.LayerNorm(h), nn.Linear(h, 3))
         nn.init.trunc_normal_(self.pos, std=0.02)
         nn.init.trunc_normal_(self.dec_pos, std=0.02)
+
+    def no_weight_decay(self) -> set[str]:
+        return {"pos", "dec_pos"}
 
     # ------------------------------------------------------------------ normalisation
 
@@ -143,10 +148,3 @@ def load_tokenizer(path, device: str | torch.device = "cpu", frozen: bool = True
     if frozen:
         tok.eval().requires_grad_(False)
     return tok.to(device)
-
-
-TOKENIZERS = {
-    "tiny": TokenizerConfig(hidden=32, depth=1, heads=2),
-    "default": TokenizerConfig(),
-    "paper": TokenizerConfig(hidden=256, depth=4, heads=8),
-}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import shutil
 from importlib.metadata import version as package_version
@@ -14,6 +13,8 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from walt.eval.predictions import load_predictions
+from walt.eval.score import TABLE_COLUMNS
+from walt.experiments import TARGETS
 from walt.stages.reference import (
     SCORER_VERSION,
     build_references,
@@ -21,13 +22,11 @@ from walt.stages.reference import (
     split_metric_cache,
 )
 from walt.stages.registry import StageContext, register_stage
-from walt.stages.store import StageEntry, StageStore
+from walt.stages.store import PREDICTIONS, SCENES, SUMMARY, StageEntry, StageStore
 from walt.utils.io import atomic_write_json, atomic_write_pickle, atomic_write_text
 
 log = logging.getLogger(__name__)
 VERSIONS = {"v1": ("v1",), "v2": ("v2",), "both": ("v1", "v2")}
-TABLE_V1 = ("nc", "dac", "ep", "ttc", "c", "pdms")
-TABLE_V2 = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "epdms")
 
 
 def versions(cfg: DictConfig) -> tuple[str, ...]:
@@ -61,16 +60,16 @@ def _agent(cfg: DictConfig, work: Path) -> tuple[str, dict[str, np.ndarray] | st
 def _plan_split(cfg: DictConfig, entry: StageEntry, work: Path) -> dict[str, np.ndarray]:
     from hydra.utils import instantiate
 
-    from walt.tasks.planner import load_planner, plan_split
+    from walt.tasks.planner import PlannerTask, plan_split
 
-    ckpt = entry.path / "checkpoints" / "last.ckpt"
+    ckpt = entry.checkpoint
     if not ckpt.is_file():
         raise FileNotFoundError(f"{ckpt}: the planner of this experiment is not trained; run walt-train stage=planner")
-    task = load_planner(ckpt)
+    task = PlannerTask.load_from_checkpoint(ckpt, map_location="cpu")
     dm = instantiate(cfg.data)
     dm.setup()
     plans = plan_split(task, dm.dataset(cfg.eval.split), int(cfg.eval.plan_batch_size), bool(cfg.eval.progress))
-    atomic_write_pickle(work / "predictions" / f"{cfg.eval.split}.pkl", plans)
+    atomic_write_pickle(work / PREDICTIONS / f"{cfg.eval.split}.pkl", plans)
     return {k: v.astype(np.float64) for k, v in plans.items()}
 
 
@@ -82,18 +81,14 @@ def _summary(rows: list[dict], vs, extra: dict) -> dict:
 
 def _table_row(name: str, summary: dict, vs) -> str:
     cells = [name]
-    for v, cols in (("v1", TABLE_V1), ("v2", TABLE_V2)):
+    for v, cols in TABLE_COLUMNS.items():
         if v in vs:
             cells += [f"{100 * summary[f'{v}_{c}']:.1f}" for c in cols]
     return "| " + " | ".join(cells) + " |"
 
 
 def table_header(vs) -> str:
-    cols = ["agent"]
-    if "v1" in vs:
-        cols += ["NC", "DAC", "EP", "TTC", "C", "PDMS"]
-    if "v2" in vs:
-        cols += ["NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC", "EPDMS"]
+    cols = ["agent"] + [c.upper() for v, names in TABLE_COLUMNS.items() if v in vs for c in names]
     return "| " + " | ".join(cols) + " |\n|" + "---|" * len(cols)
 
 
@@ -140,9 +135,9 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
             available_workers(cfg.eval.workers),
             bool(cfg.eval.progress),
         )
-        write_rows_csv(work / "scenes.csv", rows)
+        write_rows_csv(work / SCENES, rows)
         summary = _summary(rows, vs, {"agent": name, "predictions_not_scored": extra} | _stamp(cfg, paths, identity))
-        atomic_write_json(work / "summary.json", summary)
+        atomic_write_json(work / SUMMARY, summary)
         atomic_write_text(work / "row.md", table_header(vs) + "\n" + _table_row(name, summary, vs) + "\n")
     return entry
 
@@ -151,7 +146,7 @@ def _export(cfg: DictConfig, entry: StageEntry) -> None:
     from walt.eval.export import devkit_available, write_submission
 
     e = cfg.eval.export
-    plans = load_predictions(cfg.eval.predictions or entry.path / "predictions" / f"{cfg.eval.split}.pkl")
+    plans = load_predictions(cfg.eval.predictions or entry.predictions(cfg.eval.split))
     if devkit_available():
         write_submission(plans, e.path, e.team_name, list(e.authors), e.email, e.institution, e.country)
         log.info("navsim submission: %s", e.path)
@@ -183,7 +178,7 @@ def _to_tensorboard(logdir: Path, result: dict, table: str, step: int) -> None:
     help="score plans with NAVSIM's PDMS (v1.1) and EPDMS (v2.2): per-scene CSV, summary, table row",
     order=70,
     applies=lambda cfg: (
-        bool(OmegaConf.select(cfg, "eval.predictions")) or OmegaConf.select(cfg, "planner.target") in ("raw", "latent")
+        bool(OmegaConf.select(cfg, "eval.predictions")) or OmegaConf.select(cfg, "planner.target") in TARGETS
     ),
 )
 def run_eval(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
@@ -202,11 +197,12 @@ def run_eval(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
     lines, result = [table_header(vs)], {}
     for n, entry in entries.items():
-        summary = json.loads((entry.path / "summary.json").read_text())
+        summary = entry.summary()
         lines.append(_table_row(n, summary, vs))
-        shutil.copyfile(entry.path / "scenes.csv", out_dir / f"{n}_scenes.csv")
-        shutil.copyfile(entry.path / "summary.json", out_dir / f"{n}_summary.json")
-        result[n] = {k: summary[k] for k in summary if k.startswith(("v1_", "v2_"))} | {"path": str(entry.path)}
+        shutil.copyfile(entry.scenes, out_dir / f"{n}_scenes.csv")
+        shutil.copyfile(entry.file(SUMMARY), out_dir / f"{n}_summary.json")
+        scores = {k: summary[k] for k in summary if k.startswith(("v1_", "v2_"))}
+        result[n] = scores | {"path": str(entry.path), "hash": entry.hash}
     table = "\n".join(lines) + "\n"
     atomic_write_text(out_dir / "table.md", table)
     _to_tensorboard(ctx.output_dir / "tb" / f"eval_{name}", result, table, int(cfg.seed))

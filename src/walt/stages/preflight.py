@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from omegaconf import DictConfig, OmegaConf
 
+from walt.experiments import OBJECTIVES, TARGETS, repa_problem
+from walt.stages.planner import uses_repa
+
 
 class ConfigError(ValueError):
     """A configuration that cannot work; the message says which keys and why."""
@@ -20,18 +23,14 @@ def check(cfg: DictConfig) -> None:
         )
     if planner is None or planner.target is None:
         return
-    if planner.target not in ("raw", "latent"):
-        raise ConfigError(f"planner.target={planner.target!r}: expected raw or latent")
+    if planner.target not in TARGETS:
+        raise ConfigError(f"planner.target={planner.target!r}: expected one of {TARGETS}")
     objective = OmegaConf.select(cfg, "tokenizer.objective")
-    repa = float(OmegaConf.select(cfg, "planner.repa.weight", default=0.0) or 0.0) > 0
     if planner.target == "latent" and objective is None:
-        raise ConfigError("planner.target=latent needs a Stage 1 tokenizer (tokenizer.objective: ae, walt or jepa)")
-    if repa:
-        if planner.target != "raw" or objective != "jepa":
-            raise ConfigError(
-                f"REPA-Traj (planner.repa.weight > 0) aligns a raw planner with the JEPA-Traj tokenizer; got "
-                f"planner.target={planner.target}, tokenizer.objective={objective}"
-            )
+        raise ConfigError(f"planner.target=latent needs a Stage 1 tokenizer (tokenizer.objective: {OBJECTIVES})")
+    if uses_repa(cfg):
+        if problem := repa_problem(planner.target, objective):
+            raise ConfigError(problem)
         if tok.num_poses % tok.num_tokens:
             raise ConfigError("REPA-Traj groups the planner's 8 waypoint tokens by the tokenizer's K tokens")
     pool = OmegaConf.select(cfg, "planner.model.cond_pool")

@@ -1,4 +1,8 @@
-"""``results.json`` of a run: scores, open-loop errors, FLOPs, stage times and hashes, config, versions."""
+"""``results.json`` of a run: scores, open-loop errors, FLOPs, stage times and hashes, config, versions.
+
+``collect`` writes it (schema: ``docs/results.md``); ``read_results`` is how ``walt-report`` and
+``walt-analyze`` read it back, with the stage entries it names resolved through the store.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,9 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from walt.stages.store import StageEntry, StageStore
+
+SCHEMA = 1  # results.json's "schema"; bump when a key changes meaning
 PACKAGES = ("walt", "torch", "lightning", "hydra-core", "omegaconf", "torchmetrics", "numpy", "scipy", "shapely")
 
 
@@ -23,7 +30,7 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def planner_flops(planner_path: str | Path, tokenizer: dict | None = None) -> dict[str, float] | None:
+def planner_flops(planner_path: StageEntry, tokenizer: dict | None = None) -> dict[str, float] | None:
     """FLOPs per sample and denoising step of the run's planner shape, raw vs. latent (meta device);
     the latent side uses the planner's tokenizer, else ``tokenizer`` (the run's Stage 1 config)."""
     import torch
@@ -31,14 +38,14 @@ def planner_flops(planner_path: str | Path, tokenizer: dict | None = None) -> di
     from walt.analysis.flops import head_flops
     from walt.models.tokenizer import TokenizerConfig
 
-    ckpt = Path(planner_path) / "checkpoints" / "last.ckpt"
+    ckpt = planner_path.checkpoint
     if not ckpt.is_file():
         return None
     hp = torch.load(ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]
     model = dict(hp["model"])
     grid = model.get("cond_grid")
     tokens = int(grid[0] * grid[1]) if grid else int(model.get("cond_tokens", 1))
-    tok = TokenizerConfig(**(hp.get("tokenizer") or tokenizer or {}))
+    tok = TokenizerConfig(**{k: v for k, v in (hp.get("tokenizer") or tokenizer or {}).items() if k != "_target_"})
     f = head_flops(model, tokens, int(model["cond_channels"]), tuple(grid) if grid else None, tok)
     steps = int((hp.get("flow") or {}).get("steps", 10))
     raw_plan, latent_plan = f.rollout(steps)
@@ -58,30 +65,32 @@ def collect(cfg: DictConfig, results: dict[str, dict], seconds: dict[str, float]
     """What a run produced, from the stages' results (a stage that did not run leaves its part out)."""
     name = OmegaConf.select(cfg, "experiment_name")
     out: dict[str, Any] = {
+        "schema": SCHEMA,
         "experiment": name,
         "seeds": {"seed": int(cfg.seed), "world": int(cfg.world.seed), "world_model": int(cfg.world_model.seed)},
         "stage_seconds": seconds,
         "stage_hashes": {s: r["hash"] for s, r in results.items() if isinstance(r, dict) and "hash" in r},
     }
     planner = results.get("planner")
-    if planner and "path" in planner:
-        metrics = json.loads((Path(planner["path"]) / "metrics.json").read_text())
+    if planner and "hash" in planner:
+        entry = StageStore(cfg.paths.store).existing("planner", planner["hash"])
+        metrics = entry.metrics()
         out["open_loop"] = {"val": metrics.get("val", {})}
         out["planner"] = {
             k: metrics[k] for k in ("target", "repa", "blind", "parameters", "condition_tokens") if k in metrics
         }
         from walt.utils.config import plain
 
-        out["flops"] = planner_flops(planner["path"], plain(cfg.tokenizer.model))
+        out["flops"] = planner_flops(entry, plain(cfg.tokenizer.model))
     evaluation = results.get("eval")
     if evaluation:
         agent = name if name in evaluation else next(iter(evaluation))
         scores = evaluation[agent]
         out["pdms"] = {k[3:]: v for k, v in scores.items() if k.startswith("v1_")}
         out["epdms"] = {k[3:]: v for k, v in scores.items() if k.startswith("v2_")}
-        summary = json.loads((Path(scores["path"]) / "summary.json").read_text())
+        summary = StageStore(cfg.paths.store).existing("eval", scores["hash"]).summary()
         out["eval"] = {k: summary[k] for k in ("split", "scenes", "semantics", "token_list_hash", "human_filter")}
-        out["stage_hashes"] |= {"eval": Path(scores["path"]).name}
+        out["stage_hashes"] |= {"eval": scores["hash"]}
         out["baselines"] = {
             b: {
                 "pdms": {k[3:]: v for k, v in s.items() if k.startswith("v1_")},
@@ -93,3 +102,50 @@ def collect(cfg: DictConfig, results: dict[str, dict], seconds: dict[str, float]
     out["config"] = OmegaConf.to_container(cfg, resolve=True)
     out["packages"] = _versions()
     return out
+
+
+class RunResult(dict):
+    """One run's ``results.json`` (a dict), with the stage entries it names resolved in its store."""
+
+    def __init__(self, data: dict, path: Path):
+        if data.get("schema") != SCHEMA:
+            raise ValueError(
+                f"{path}: results.json schema {data.get('schema')!r}, this walt reads schema {SCHEMA} "
+                "(rerun the experiment to rewrite it)"
+            )
+        super().__init__(data)
+        self.path = path
+
+    @property
+    def experiment(self) -> str | None:
+        return self.get("experiment")
+
+    @property
+    def seed(self) -> int:
+        return int(self["seeds"]["seed"])
+
+    @property
+    def store(self) -> StageStore:
+        return StageStore(self["config"]["paths"]["store"])
+
+    def has(self, stage: str) -> bool:
+        return stage in self["stage_hashes"]
+
+    def entry(self, stage: str) -> StageEntry:
+        """The complete store entry of ``stage`` this run used (an error names what is missing)."""
+        if not self.has(stage):
+            raise KeyError(f"{self.path}: the run has no {stage} stage (stages: {', '.join(self['stage_hashes'])})")
+        return self.store.existing(stage, self["stage_hashes"][stage])
+
+    @property
+    def scored(self) -> bool:
+        """Scored with both PDM score versions (eval.version=both)."""
+        return (self.get("pdms") or {}).get("pdms") is not None and (self.get("epdms") or {}).get("epdms") is not None
+
+
+def read_results(root: str | Path) -> list[RunResult]:
+    """Every ``results.json`` below ``root`` (a run folder or a sweep), in path order."""
+    paths = sorted(Path(root).rglob("results.json"))
+    if not paths:
+        raise FileNotFoundError(f"{root}: no results.json below it; run walt-train experiment=... first")
+    return [RunResult(json.loads(p.read_text()), p) for p in paths]

@@ -25,6 +25,15 @@ from walt.utils.hashing import canonical_json, config_hash
 from walt.utils.io import atomic_write_json
 
 MANIFEST = "stage.json"
+# The files a stage entry may hold, named once: every reader goes through StageEntry's accessors.
+METRICS = "metrics.json"  # what the stage measured (every stage that trains or scores)
+CHECKPOINTS = "checkpoints"  # Lightning checkpoints of a training stage
+LAST_CHECKPOINT = "last"  # <CHECKPOINTS>/last.ckpt: the final epoch (resumed from)
+BEST_CHECKPOINT = "best"  # <CHECKPOINTS>/best.ckpt: the selected epoch, where a stage selects
+PREDICTIONS = "predictions"  # <PREDICTIONS>/<split>.pkl: {scene token: (8, 3) poses}
+EXPORTS = {"tokenizer": "tokenizer.pt", "world_model": "encoder.pt"}  # the frozen module a stage exports
+SCENES = "scenes.csv"  # eval: one row of sub-scores per scored scene
+SUMMARY = "summary.json"  # eval: the means over the scored scenes
 
 
 def secondary_rank() -> bool:
@@ -51,6 +60,40 @@ class StageEntry:
     def manifest(self) -> dict:
         with open(self.path / MANIFEST) as f:
             return json.load(f)
+
+    # ---------------------------------------------------------------- the files of an entry
+
+    def file(self, name: str) -> Path:
+        """``<entry>/<name>`` (a file the stage writes, e.g. ``tokenizer.pt``, ``scenes.csv``)."""
+        return self.path / name
+
+    @property
+    def checkpoint(self) -> Path:
+        """The last Lightning checkpoint of a training stage."""
+        return self.path / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt"
+
+    @property
+    def export(self) -> Path:
+        """The frozen module the stage exports (Stage 1's tokenizer, the world model's encoder)."""
+        if self.stage not in EXPORTS:
+            raise ValueError(f"stage {self.stage!r} exports no frozen module (only {', '.join(EXPORTS)})")
+        return self.path / EXPORTS[self.stage]
+
+    @property
+    def scenes(self) -> Path:
+        return self.path / SCENES
+
+    def summary(self) -> dict:
+        return json.loads((self.path / SUMMARY).read_text())
+
+    def predictions(self, split: str) -> Path:
+        return self.path / PREDICTIONS / f"{split}.pkl"
+
+    def metrics(self) -> dict:
+        path = self.path / METRICS
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} is missing: the {self.stage} entry {self.hash} is incomplete")
+        return json.loads(path.read_text())
 
     @contextlib.contextmanager
     def build(self, restart: bool = False) -> Iterator[Path]:
@@ -101,3 +144,14 @@ class StageStore:
 
     def entry(self, stage: str, config: Any, inputs: Mapping[str, str] | None = None) -> StageEntry:
         return StageEntry(self.root, stage, config, inputs or {})
+
+    def existing(self, stage: str, hash: str) -> StageEntry:
+        """A complete entry found by its hash (as ``results.json`` records it), with its manifest's key."""
+        path = self.root / stage / hash / MANIFEST
+        if not path.is_file():
+            raise FileNotFoundError(f"{path.parent}: no complete {stage} entry {hash} in the store {self.root}")
+        manifest = json.loads(path.read_text())
+        entry = StageEntry(self.root, stage, manifest["config"], manifest["inputs"])
+        if entry.hash != hash:
+            raise ValueError(f"{path}: the manifest's key hashes to {entry.hash}, not {hash}")
+        return entry

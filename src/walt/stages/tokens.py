@@ -98,7 +98,7 @@ def run_tokens(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
         raise FileNotFoundError(f"world model {wm.hash} is not trained yet: run walt-train stage=world_model first")
     entry = tokens_entry(cfg.paths.store, cfg)
     if not entry.is_complete():
-        encoder = load_encoder(wm.path / "encoder.pt")
+        encoder = load_encoder(wm.export)
         with entry.build() as work:
             encode_splits(encoder, bev_dir, work, cfg, str(cfg.world_model.name), wm.hash)
     store = TokenStore(entry.path, wm.hash)

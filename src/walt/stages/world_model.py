@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-import json
 import logging
-import time
 from pathlib import Path
 from typing import Any
 
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
 from walt.stages.registry import StageContext, register_stage
-from walt.stages.store import StageEntry, StageStore
+from walt.stages.store import EXPORTS, StageEntry, StageStore
 from walt.stages.world import world_entry
 from walt.utils.config import plain
-from walt.utils.io import atomic_write_json
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +28,14 @@ def bev_entry(store_root: str, cfg: DictConfig) -> StageEntry:
 
 def world_model_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     wm = cfg.world_model
-    key = {"name": wm.name, "model": plain(wm.model), "train": plain(wm.train), "seed": int(wm.seed)}
+    key = {
+        "name": wm.name,
+        "model": model_config(cfg),
+        "pos_weight": wm.pos_weight,
+        "optim": plain(wm.optim),
+        "train": plain(wm.train),
+        "seed": int(wm.seed),
+    }
     return StageStore(store_root).entry("world_model", key, {"bev": bev_entry(store_root, cfg).hash})
 
 
@@ -60,65 +65,49 @@ def ensure_bev(cfg: DictConfig, ctx: StageContext) -> Path:
     return entry.path
 
 
-def _train(cfg: DictConfig, bev_dir: Path, work: Path, output_dir: Path) -> dict:
-    import lightning as L
-    from lightning.pytorch.callbacks import ModelCheckpoint
-    from lightning.pytorch.loggers import TensorBoardLogger
+def model_config(cfg: DictConfig) -> dict:
+    """``world_model.model`` with what the rasteriser and the grid determine: input and output
+    channels and the raster size."""
+    from walt.world_model.bev import CHANNELS, DYNAMIC, FUTURE
 
-    from walt.tasks.callbacks import DestroyProcessGroupAtExit
-    from walt.tasks.world_model import WorldModelPretraining
+    wm = cfg.world_model
+    return plain(wm.model) | {
+        "in_channels": len(CHANNELS),
+        "out_channels": len(DYNAMIC) * FUTURE,
+        "raster": int(wm.grid.size),
+    }
+
+
+def _train(cfg: DictConfig, bev_dir: Path, work: Path) -> None:
+    from walt.tasks.world_model import WorldModelTask
     from walt.world_model.bev_cache import BevArrays
     from walt.world_model.data import BevDataModule
     from walt.world_model.model import save_encoder
 
     wm = cfg.world_model
-    L.seed_everything(int(wm.seed), workers=True)
-    train = plain(wm.train)
-    data = BevDataModule(
-        BevArrays(bev_dir, "train"), BevArrays(bev_dir, "val"), train["batch_size"], int(wm.seed), int(wm.num_workers)
+
+    def build():
+        train = BevArrays(bev_dir, "train")
+        data = BevDataModule(
+            train, BevArrays(bev_dir, "val"), int(wm.train.batch_size), int(wm.seed), int(wm.num_workers)
+        )
+        return data, WorldModelTask(model=model_config(cfg), pos_weight=float(wm.pos_weight), optim=plain(wm.optim))
+
+    fitted = fit_in_entry(
+        cfg, work, name="world_model", seed=int(wm.seed), train=wm.train, build=build, monitor="val/loss"
     )
-    task = WorldModelPretraining(
-        model=plain(wm.model),
-        lr=train["lr"],
-        weight_decay=train["weight_decay"],
-        pos_weight=train["pos_weight"],
-        warmup_steps=train["warmup_steps"],
+    if fitted is None:
+        return
+    best = fitted.task
+    save_encoder(work / EXPORTS["world_model"], best.net.encoder)
+    write_metrics(
+        fitted,
+        wm.train.epochs,
+        best_val_loss=_best_score(fitted.trainer.checkpoint_callback),
+        final_metrics={k: float(v) for k, v in fitted.trainer.callback_metrics.items()},
+        val_scenes=len(fitted.datamodule.dataset("val")),
+        parameters=sum(p.numel() for p in best.net.parameters()),
     )
-    ckpt = ModelCheckpoint(
-        dirpath=work / "checkpoints",
-        filename="best",
-        monitor="val/loss",
-        mode="min",
-        save_top_k=1,
-        save_last=True,
-        auto_insert_metric_name=False,
-    )
-    trainer = instantiate(
-        cfg.trainer,
-        max_epochs=int(train["epochs"]),
-        default_root_dir=str(work),
-        logger=TensorBoardLogger(str(output_dir), name="tb", version="world_model", default_hp_metric=False),
-        callbacks=[ckpt, DestroyProcessGroupAtExit()],
-    )
-    last = work / "checkpoints" / "last.ckpt"
-    started = time.perf_counter()
-    trainer.fit(task, data, ckpt_path=str(last) if last.is_file() else None)
-    if not trainer.is_global_zero:  # DDP ranks > 0 started by the launcher stop here
-        return {}
-    best = WorldModelPretraining.load_from_checkpoint(ckpt.best_model_path, map_location="cpu")
-    save_encoder(work / "encoder.pt", best.net.encoder)
-    metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
-    result = {
-        "best_val_loss": _best_score(ckpt),
-        "final_metrics": metrics,
-        "epochs": int(train["epochs"]),
-        "train_seconds": round(time.perf_counter() - started, 1),
-        "train_scenes": len(data.train_set),
-        "val_scenes": len(data.val_set),
-        "parameters": sum(p.numel() for p in best.net.parameters()),
-    }
-    atomic_write_json(work / "metrics.json", result)
-    return result
 
 
 def _best_score(ckpt) -> float:
@@ -142,9 +131,8 @@ def run_world_model(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
         raise ValueError(f"world_model.kind={cfg.world_model.kind}: an external world model is not trained here")
     bev_dir = ensure_bev(cfg, ctx)
     entry = world_model_entry(cfg.paths.store, cfg)
-    if not entry.is_complete():
-        with entry.build() as work:
-            _train(cfg, bev_dir, work, ctx.output_dir)
-    metrics = json.loads((entry.path / "metrics.json").read_text())
+    metrics = ensure_built(entry, lambda work: _train(cfg, bev_dir, work))
+    if not metrics:
+        return {}
     log.info("world model %s: best val loss %.4f", entry.hash, metrics["best_val_loss"])
     return {"path": str(entry.path), "hash": entry.hash, **{k: metrics[k] for k in ("best_val_loss", "parameters")}}

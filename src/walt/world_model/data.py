@@ -49,6 +49,10 @@ class BevDataModule(L.LightningDataModule):
         self.train_set, self.val_set = BevDataset(train), BevDataset(val)
         self.batch_size, self.seed, self.num_workers = int(batch_size), int(seed), int(num_workers)
 
+    def dataset(self, split: str) -> BevDataset:
+        """The train or val split (the interface ``walt.stages.fit`` reads, as ``WaltDataModule``'s)."""
+        return {"train": self.train_set, "val": self.val_set}[split]
+
     def _world(self):
         trainer = getattr(self, "trainer", None)
         return (trainer.world_size, trainer.global_rank) if trainer is not None else (1, 0)

@@ -17,11 +17,11 @@ from torch import nn
 
 @dataclass(frozen=True)
 class WorldModelConfig:
-    in_channels: int = 15  # walt.world_model.bev.CHANNELS
-    out_channels: int = 12  # 3 dynamic layers x 4 future frames
-    raster: int = 64  # input size in pixels (square)
+    in_channels: int = 15  # len(walt.world_model.bev.CHANNELS); the stage derives it
+    out_channels: int = 12  # 3 dynamic layers x 4 future frames; derived
+    raster: int = 64  # input size in pixels (square): world_model.grid.size; derived
     grid: int = 8  # tokens per side: M = grid^2
-    width: int = 32  # channels of the first convolution (doubling per stride)
+    width: int = 16  # channels of the first convolution (doubling per stride)
     d_model: int = 128  # d_w, the token width
     layers: int = 2
     heads: int = 4
@@ -102,9 +102,11 @@ class BevDecoder(nn.Module):
 
 
 class BevWorldModel(nn.Module):
-    def __init__(self, cfg: WorldModelConfig):
+    """``BevWorldModel(cfg)`` or ``BevWorldModel(**fields of WorldModelConfig)`` (a Hydra ``_target_``)."""
+
+    def __init__(self, cfg: WorldModelConfig | None = None, **fields):
         super().__init__()
-        self.cfg = cfg
+        self.cfg = cfg = cfg if cfg is not None else WorldModelConfig(**fields)
         self.encoder = BevEncoder(cfg)
         self.decoder = BevDecoder(cfg)
 

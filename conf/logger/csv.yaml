@@ -1,0 +1,4 @@
+# Plain CSV files: <run folder>/csv/<stage>_<experiment>/metrics.csv.
+_target_: lightning.pytorch.loggers.CSVLogger
+save_dir: ${paths.output_dir}
+name: csv

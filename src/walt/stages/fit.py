@@ -1,0 +1,122 @@
+"""The one shape of a training stage: fit a task inside its stage-store entry.
+
+``fit_in_entry`` owns everything the world model, Stage 1 and Stage 2 share: seeding before the
+task is built, the checkpoint callback in the entry's ``checkpoints/`` and the configured
+callbacks (``conf/callbacks/``) and logger (``conf/logger/``, TensorBoard by default), resuming
+from ``last.ckpt`` after an interruption, the DDP rank rule (only global rank 0 reloads, writes and
+finalises), reloading the final (or best) checkpoint and writing ``metrics.json``. A stage says
+only what differs: how to build its data and task, what to monitor and what to save.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from walt.stages.store import BEST_CHECKPOINT, CHECKPOINTS, LAST_CHECKPOINT, METRICS, StageEntry, secondary_rank
+from walt.utils.io import atomic_write_json
+
+
+@dataclass
+class Fitted:
+    """A finished fit on global rank 0: the trainer, the data, and the task reloaded from the
+    checkpoint the stage keeps (the last epoch, or the best under ``monitor``)."""
+
+    trainer: Any
+    datamodule: Any
+    task: Any
+    seconds: float
+    work: Path
+
+
+Build = Callable[[], tuple[Any, Any]]  # () -> (datamodule, task), called after seeding
+
+
+def callbacks(cfg: DictConfig, work: Path, monitor: str | None) -> list:
+    """The configured callbacks; ``model_checkpoint`` writes into ``work/checkpoints`` (best by
+    ``monitor`` when the stage selects, else only ``last.ckpt``)."""
+    out = []
+    for name, spec in (OmegaConf.select(cfg, "callbacks") or {}).items():
+        if spec is None:
+            continue
+        if name == "model_checkpoint":
+            select = (
+                {"monitor": monitor, "mode": "min", "save_top_k": 1, "filename": BEST_CHECKPOINT} if monitor else {}
+            )
+            out.append(instantiate(spec, dirpath=str(work / CHECKPOINTS), **select))
+        else:
+            out.append(instantiate(spec))
+    if not any(type(c).__name__ == "ModelCheckpoint" for c in out):
+        raise ValueError("callbacks.model_checkpoint is required: a training stage resumes from its last.ckpt")
+    return out
+
+
+def fit_in_entry(
+    cfg: DictConfig,
+    work: Path,
+    *,
+    name: str,
+    seed: int,
+    train: DictConfig | dict,
+    build: Build,
+    monitor: str | None = None,
+    extra_callbacks: tuple = (),
+) -> Fitted | None:
+    """Fit the task ``build`` returns for ``train.epochs`` epochs (validating every ``train.val_every``),
+    resuming from ``work/checkpoints/last.ckpt``; ``None`` on DDP ranks other than 0."""
+    import lightning as L
+
+    from walt.tasks.callbacks import DestroyProcessGroupAtExit
+
+    L.seed_everything(int(seed), workers=True)
+    datamodule, task = build()
+    logger_cfg = OmegaConf.select(cfg, "logger")
+    logger = instantiate(logger_cfg, version=name) if logger_cfg else False
+    trainer = instantiate(
+        cfg.trainer,
+        max_epochs=int(train["epochs"]),
+        check_val_every_n_epoch=int(train.get("val_every", 1)),
+        default_root_dir=str(work),
+        logger=logger,
+        callbacks=[*callbacks(cfg, work, monitor), *extra_callbacks, DestroyProcessGroupAtExit()],
+    )
+    last = work / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt"
+    started = time.perf_counter()
+    trainer.fit(task, datamodule, ckpt_path=str(last) if last.is_file() else None)
+    if not trainer.is_global_zero:  # DDP ranks > 0 started by the launcher stop here
+        return None
+    seconds = time.perf_counter() - started
+    kept = trainer.checkpoint_callback.best_model_path if monitor else last
+    final = type(task).load_from_checkpoint(kept, map_location="cpu")
+    return Fitted(trainer, datamodule, final, seconds, work)
+
+
+def write_metrics(fitted: Fitted, epochs: int, **stage_metrics) -> dict:
+    """``metrics.json``: what every training stage records, and what this one adds."""
+    n_train = len(fitted.datamodule.dataset("train"))
+    result = {
+        "epochs": int(epochs),
+        "train_seconds": round(fitted.seconds, 1),
+        "train_scenes": n_train,
+        "samples_per_second": round(n_train * int(epochs) / fitted.seconds, 1),
+        **stage_metrics,
+    }
+    atomic_write_json(fitted.work / METRICS, result)
+    return result
+
+
+def ensure_built(entry: StageEntry, build: Callable[[Path], object]) -> dict:
+    """Build ``entry`` with ``build(work)`` unless it is complete; its ``metrics.json`` (``{}`` on a
+    DDP rank other than 0, which only takes part in the fit)."""
+    if not entry.is_complete():
+        with entry.build() as work:
+            build(work)
+    if secondary_rank():
+        return {}
+    return entry.metrics()

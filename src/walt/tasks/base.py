@@ -1,0 +1,25 @@
+"""What every training task shares: logging an objective's terms and the one optimiser builder."""
+
+from __future__ import annotations
+
+import lightning as L
+
+from walt.models.objectives import Terms
+from walt.models.optim import OptimConfig, configure_optimizer
+
+
+class TrainingTask(L.LightningModule):
+    """A LightningModule whose ``hparams.optim`` holds an :class:`~walt.models.optim.OptimConfig`."""
+
+    def log_terms(self, prefix: str, terms: Terms, batch_size: int) -> None:
+        """Loss terms and the total as global-batch means under DDP; stats as this rank computed them
+        (they are already global: retrieval accuracy over the gathered batch, alpha)."""
+        for name, value in {**terms.losses, "loss": terms.total}.items():
+            self.log(f"{prefix}/{name}", value, sync_dist=True, batch_size=batch_size, prog_bar=name == "loss")
+        for name, value in terms.stats.items():
+            self.log(f"{prefix}/{name}", value, batch_size=batch_size)
+
+    def configure_optimizers(self):
+        cfg = OptimConfig(**self.hparams.optim)
+        total = self.trainer.estimated_stepping_batches if cfg.schedule != "constant" or cfg.warmup_steps else 1
+        return configure_optimizer(self, cfg, total)
