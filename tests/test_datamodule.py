@@ -44,10 +44,11 @@ def test_batch_contract(datamodule):
         "braking": torch.bool,
         "curve": torch.bool,
     }
-    assert set(batch) == {"token", "log_name", *shapes}
+    assert set(batch) == {"scene_token", "log_name", *shapes}
     for key, shape in shapes.items():
         assert tuple(batch[key].shape) == shape and batch[key].dtype == dtypes[key], key
-    assert isinstance(batch["token"], list) and len(batch["token"]) == 8 and isinstance(batch["token"][0], str)
+    tokens = batch["scene_token"]
+    assert isinstance(tokens, list) and len(tokens) == 8 and isinstance(tokens[0], str)
     assert set(batch["log_name"]) <= set(TRAIN_LOGS)
     assert torch.all(batch["history"][:, -1] == 0)
     names = [e.name for e in datamodule.datasets["train"].index.logs]
@@ -67,7 +68,7 @@ def test_samples_match_batches_and_the_index(datamodule):
         else:
             assert value == stacked[key]
     assert batch["scene_idx"].tolist() == rows
-    assert batch["token"] == ds.index.tokens[rows].tolist()
+    assert batch["scene_token"] == ds.index.tokens[rows].tolist()
     np.testing.assert_array_equal(batch["trajectory"].numpy(), ds.index.arrays["trajectory"][rows])
     with pytest.raises(IndexError):
         ds[len(ds)]
@@ -78,7 +79,7 @@ def test_sizes_and_loaders(datamodule):
     assert len(datamodule.datasets["train"]) == len(TRAIN_LOGS) * per_log
     assert len(datamodule.train_dataloader()) == len(TRAIN_LOGS) * per_log // 8
     val = list(datamodule.val_dataloader())
-    assert sum(len(b["token"]) for b in val) == len(datamodule.datasets["val"])  # nothing dropped in eval
+    assert sum(len(b["scene_token"]) for b in val) == len(datamodule.datasets["val"])  # nothing dropped in eval
     seen = torch.cat([b["scene_idx"] for b in val])
     assert seen.tolist() == list(range(len(datamodule.datasets["val"])))
 
@@ -90,7 +91,7 @@ def test_world_model_tokens(split_specs, datamodule):
     dm = WaltDataModule(split_specs, batch_size=4, token_source=source, progress=False)
     dm.setup()
     batch = dm.datasets["test"].__getitems__([0, 3])
-    want = np.stack([values[np.flatnonzero(tokens == t)[0]] for t in batch["token"]])
+    want = np.stack([values[np.flatnonzero(tokens == t)[0]] for t in batch["scene_token"]])
     assert batch["wm_tokens"].shape == (2, 6, 4) and batch["wm_tokens"].dtype == torch.float16
     np.testing.assert_array_equal(batch["wm_tokens"].numpy(), want)
     partial = ArrayTokenSource(tokens[:-1], values[:-1])

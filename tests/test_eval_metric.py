@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from walt.eval.metric import COLUMNS, PDMScore
+from walt.eval.pdm_metric import COLUMNS, PDMScore
 from walt.eval.simulate import AX, NUM_STATES, VX
 
 T = np.arange(41) * 0.1

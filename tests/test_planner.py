@@ -36,7 +36,7 @@ def scenes(n: int, m: int = 16, d: int = 8, seed: int = 0) -> dict:
         "wm_tokens": torch.randn(n, m, d, generator=g).half(),
         "ego_status": torch.cat([speed, torch.zeros(n, 7)], -1),
         "scene_idx": torch.arange(n),
-        "token": [f"scene{i}" for i in range(n)],
+        "scene_token": [f"scene{i}" for i in range(n)],
     }
 
 

@@ -22,8 +22,9 @@ from walt.data.navsim import read_log, scenes_from_log
 from walt.data.navsim.geometry import absolute_to_relative, quaternion_yaw
 from walt.data.synth import RoadMap, WorldConfig, draw_episode, generate
 from walt.data.synth.builders import SHOULDER, Arm, Ids, corridor, junction
-from walt.data.synth.metric_cache import _observation, read_metric_cache
+from walt.data.synth.metric_cache import observed_objects
 from walt.data.synth.polyline import reference_line
+from walt.eval.metric_cache import read_metric_cache
 
 PACIFICA = {"length": 5.176, "width": 2.297, "rear_to_center": 1.461}
 
@@ -371,7 +372,7 @@ def test_observation_follows_navsims_rules():
         _frame_with([box(10.0), box(3.0)], ["a", "b"]),
         _frame_with([box(20.0)], ["a"]),
     ] + [_frame_with([], [])] * 8
-    obs = _observation(frames, 0.5 * np.arange(11))
+    obs = observed_objects(frames, 0.5 * np.arange(11))
     a, b = list(obs["tokens"]).index("a"), list(obs["tokens"]).index("b")
     np.testing.assert_allclose(obs["poses"][2, a], [4.0, 5.0, 0.1])  # linear between sightings at 0 and 0.5 s
     np.testing.assert_allclose(obs["poses"][10, a], [20.0, 5.0, 0.1])

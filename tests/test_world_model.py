@@ -344,7 +344,7 @@ def test_datamodule_serves_the_stores_tokens(pipeline):
     batch = dm.datasets["test"].__getitems__([0, 5, 2])
     store = TokenStore(record["stages"]["tokens"]["path"])
     assert batch["wm_tokens"].shape == (3, 64, 32) and batch["wm_tokens"].dtype == torch.float16
-    np.testing.assert_array_equal(batch["wm_tokens"].numpy(), store.read(store.rows(batch["token"])))
+    np.testing.assert_array_equal(batch["wm_tokens"].numpy(), store.read(store.rows(batch["scene_token"])))
     assert cfg.data.token_store_hash == record["stages"]["world_model"]["hash"] == store.config_hash
     stale = instantiate(cfg.data, token_store_hash="0000")
     with pytest.raises(TokenStoreError, match="stale"):

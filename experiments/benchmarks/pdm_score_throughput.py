@@ -20,7 +20,7 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 
 from walt._conf import config_dir
-from walt.eval.split import _reference_chunk, available_workers, metric_cache_paths, score_split
+from walt.eval.split import available_workers, metric_cache_paths, reference_chunk, score_split
 from walt.stages.reference import build_references, load_references, split_metric_cache
 from walt.utils.machine import describe
 
@@ -51,7 +51,7 @@ def main() -> None:
             f"repeat {r + 1}/{args.repeats}: " + ", ".join(f"{k} {v[-1]:.1f} s" for k, v in times.items()), flush=True
         )
     t0 = time.perf_counter()
-    _reference_chunk(([str(p) for p in subset.values()], Path(cfg.eval.maps) if cfg.eval.maps else None))
+    reference_chunk(([str(p) for p in subset.values()], Path(cfg.eval.maps) if cfg.eval.maps else None))
     ref_s = time.perf_counter() - t0
     workers = available_workers(cfg.eval.workers)
     t0 = time.perf_counter()

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from walt.data.synth.metric_cache import read_metric_cache
 from walt.eval import ScoringScene
 from walt.eval import metrics as m
+from walt.eval.metric_cache import read_metric_cache
 from walt.eval.simulate import simulate_plans
 from walt.eval.split import metric_cache_paths
 

@@ -34,9 +34,10 @@ import numpy as np
 
 from walt.data.navsim.geometry import absolute_to_relative, quaternion_yaw, relative_to_absolute, wrap_angle
 from walt.data.navsim.pickle_io import read_log
-from walt.data.synth.metric_cache import _observation, read_metric_cache
+from walt.data.synth.metric_cache import observed_objects
 from walt.eval import ScoringScene, pdm_closed
-from walt.eval.split import _lane_speed_limit, _speed_limits, metric_cache_paths
+from walt.eval.metric_cache import read_metric_cache
+from walt.eval.split import lane_speed_limit, map_speed_limits, metric_cache_paths
 
 OUT = Path(__file__).resolve().parents[1] / "results" / "pdm_exactness" / "inputs.npz"
 LAYERS = ("ROADBLOCK", "LANE", "LANE_CONNECTOR", "INTERSECTION", "CARPARK_AREA")
@@ -261,7 +262,7 @@ def inject(frames: list[dict], cache: dict, kind: str, name: str, rng: np.random
         frames[k] = {**frame, "anns": anns}
 
 
-def same_observation(a: dict, b: dict) -> bool:
+def sameobserved_objects(a: dict, b: dict) -> bool:
     keys = ("tokens", "types", "sizes", "first_velocity", "poses", "velocities")
     return all(np.array_equal(np.asarray(a[k]), np.asarray(b[k]), equal_nan=a[k].dtype.kind == "f") for k in keys)
 
@@ -387,17 +388,17 @@ def main() -> None:
     slots: list[list[int]] = []
     injected = 0
     for s, (_split, cache, frames) in enumerate(world_scenes(args.world)):
-        if not same_observation(_observation(frames, 0.5 * np.arange(FRAMES)), cache["observation"]):
+        if not sameobserved_objects(observed_objects(frames, 0.5 * np.arange(FRAMES)), cache["observation"]):
             raise SystemExit(f"{cache['token']}: the cached observation is not what its frames give")
         kind = "none"
         if s % args.inject_every == 1:
             kind = INJECTIONS[injected % len(INJECTIONS)]
             inject(frames, cache, kind, f"injected_{kind}_{s:03d}", rng)
-            cache["observation"] = _observation(frames, 0.5 * np.arange(FRAMES))
+            cache["observation"] = observed_objects(frames, 0.5 * np.arange(FRAMES))
             injected += 1
         p.add("scene_injection", kind)
         scene = ScoringScene.from_cache(cache)
-        limit = _lane_speed_limit(scene, _speed_limits(args.world / "maps", scene.map_name, limits_cache))
+        limit = lane_speed_limit(scene, map_speed_limits(args.world / "maps", scene.map_name, limits_cache))
         reference = pdm_closed(scene, limit)["poses"]
         seen = sightings(frames, list(cache["observation"]["tokens"]))
         pack_scene(p, s, cache, seen, reference)

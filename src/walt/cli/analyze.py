@@ -36,7 +36,7 @@ def test_samples(config: dict, n: int, seed: int = 0) -> dict:
     return {
         "trajectory": arrays["trajectory"][keep],
         "behavior": arrays["behavior"][keep].astype(int),
-        "token": [test.index.tokens[i] for i in keep],
+        "scene_token": [test.index.tokens[i] for i in keep],
     }
 
 
@@ -62,7 +62,7 @@ def representation_analysis(root: Path, n: int = 1000, seed: int = 0) -> dict:
     out = Path(root) / "analysis"
     out.mkdir(parents=True, exist_ok=True)
     fig.savefig(out / "representation.png", dpi=80)
-    summary = {name: s.summary() for name, s in stats.items()} | {"samples": len(samples["token"])}
+    summary = {name: s.summary() for name, s in stats.items()} | {"samples": len(samples["scene_token"])}
     atomic_write_json(out / "representation.json", summary)
     lines = [
         f"# Trajectory representations on {len(samples['token'])} test scenes",

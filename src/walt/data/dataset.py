@@ -64,7 +64,7 @@ class SceneDataset(Dataset):
         rows = np.asarray(indices, dtype=np.int64)
         a = self.index.arrays
         batch: dict[str, Any] = {
-            "token": a["token"][rows].tolist(),
+            "scene_token": a["token"][rows].tolist(),
             "log_name": self._log_names[rows].tolist(),
             "scene_idx": torch.from_numpy(rows.copy()),
             "log_idx": torch.from_numpy(a["log"][rows].astype(np.int64)),  # for same-log exclusions

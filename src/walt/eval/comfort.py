@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
-from walt.eval.simulate import AX, AY, DT, HEADING, REAR_TO_CENTER, YAW_ACC, YAW_RATE
+from walt.eval.simulate import AX, AY, DT, HEADING, YAW_ACC, YAW_RATE
+from walt.vehicle import REAR_TO_CENTER
 
 DECIMALS = 8
 CHECKS = ("lon_acceleration", "lat_acceleration", "jerk_magnitude", "lon_jerk", "yaw_acceleration", "yaw_rate")

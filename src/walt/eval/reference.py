@@ -19,7 +19,8 @@ import shapely
 from walt.eval import metrics as m
 from walt.eval.comfort import comfort
 from walt.eval.scene import TRACK_STOPPED_SPEED, ScoringScene, box_corners, polygons_from_corners
-from walt.eval.simulate import DT, LENGTH, REAR_TO_CENTER, STEPS, WIDTH, principal_value, simulate
+from walt.eval.simulate import DT, STEPS, principal_value, simulate
+from walt.vehicle import LENGTH, REAR_TO_CENTER, WIDTH
 
 OFFSETS = (0.0, -1.0, 1.0)  # m, lateral offsets of the centerline (left positive)
 SPEED_FRACTIONS = (0.2, 0.4, 0.6, 0.8, 1.0)

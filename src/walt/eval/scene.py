@@ -1,6 +1,6 @@
 """What the PDM scorer needs of one scene, prepared from its metric cache as shapely geometry.
 
-``ScoringScene.from_cache`` reads walt's metric-cache dict (``walt.data.synth.metric_cache``: the
+``ScoringScene.from_cache`` reads walt's metric-cache dict (``walt.eval.metric_cache``: the
 navsim fields restated with builtins and numpy) and builds the drivable-map layers, the on-route
 lanes, the PDM-Closed centerline, the objects' boxes at every 0.1 s step and the red-light polygons.
 ``ScoringScene.for_version("v2")`` restricts the objects to what navsim v2's metric cache sees.

@@ -16,18 +16,12 @@ from __future__ import annotations
 import numpy as np
 
 from walt.data.navsim.geometry import relative_to_absolute
+from walt.vehicle import LENGTH, REAR_TO_CENTER, WHEEL_BASE, WIDTH
 
 DT = 0.1  # s, the scorer's simulation step
 STEPS = 40  # 4 s
 NUM_STATES = 11
 X, Y, HEADING, VX, VY, AX, AY, STEER, STEER_RATE, YAW_RATE, YAW_ACC = range(NUM_STATES)
-
-# nuPlan's Chrysler Pacifica, navsim's ego
-WHEEL_BASE = 3.089
-WIDTH = 2.297
-FRONT_LENGTH, REAR_LENGTH = 4.049, 1.127  # rear axle to front / rear bumper
-LENGTH = FRONT_LENGTH + REAR_LENGTH
-REAR_TO_CENTER = LENGTH / 2 - REAR_LENGTH  # 1.461 m
 
 # tracker (nuPlan's BatchLQRTracker defaults, as navsim configures it)
 HORIZON = 10

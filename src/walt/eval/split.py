@@ -49,7 +49,7 @@ def token_list_hash(tokens) -> str:
 
 
 def _read_scene(path: Path) -> ScoringScene:
-    from walt.data.synth.metric_cache import read_metric_cache
+    from walt.eval.metric_cache import read_metric_cache
 
     try:
         cache = read_metric_cache(path)
@@ -58,7 +58,7 @@ def _read_scene(path: Path) -> ScoringScene:
     return ScoringScene.from_cache(cache, str(path))
 
 
-def _speed_limits(maps_dir: Path | None, map_name: str, cache: dict) -> dict[str, float]:
+def map_speed_limits(maps_dir: Path | None, map_name: str, cache: dict) -> dict[str, float]:
     if maps_dir is None:
         return {}
     if map_name not in cache:
@@ -71,7 +71,7 @@ def _speed_limits(maps_dir: Path | None, map_name: str, cache: dict) -> dict[str
     return cache[map_name]
 
 
-def _lane_speed_limit(scene: ScoringScene, limits: dict[str, float]) -> float | None:
+def lane_speed_limit(scene: ScoringScene, limits: dict[str, float]) -> float | None:
     """The speed limit of the on-route lane under the rear axle (nearest on-route lane if none)."""
     import shapely
 
@@ -84,7 +84,7 @@ def _lane_speed_limit(scene: ScoringScene, limits: dict[str, float]) -> float | 
     return limits.get(str(lane))
 
 
-def _reference_chunk(args) -> dict:
+def reference_chunk(args) -> dict:
     from walt.eval.reference import pdm_closed
 
     paths, maps_dir = args
@@ -92,7 +92,7 @@ def _reference_chunk(args) -> dict:
     out = {"tokens": [], "poses": [], "proposal": [], "score": []}
     for path in paths:
         scene = _read_scene(Path(path))
-        limit = _lane_speed_limit(scene, _speed_limits(maps_dir, scene.map_name, limits_cache))
+        limit = lane_speed_limit(scene, map_speed_limits(maps_dir, scene.map_name, limits_cache))
         ref = pdm_closed(scene, limit)
         out["tokens"].append(scene.token)
         out["poses"].append(ref["poses"])
@@ -136,7 +136,7 @@ def compute_references(
     tasks = [([str(paths[t]) for t in chunks[k]], maps_dir) for k in todo]
     for k, out in zip(
         todo,
-        _run_chunks(_reference_chunk, tasks, workers, "PDM-Closed", progress, [len(chunks[k]) for k in todo]),
+        _run_chunks(reference_chunk, tasks, workers, "PDM-Closed", progress, [len(chunks[k]) for k in todo]),
         strict=True,
     ):
         with atomic_open(work / f"chunk_{k:05d}.npz") as f:

@@ -3,7 +3,7 @@
 Importing this package registers every stage; each stage lives in its own module.
 """
 
-from walt.stages import data, eval, planner, reference, tokenizer, tokens, world, world_model  # noqa: F401,A004
+from walt.stages import data, evaluate, planner, reference, tokenizer, tokens, world, world_model  # noqa: F401
 from walt.stages.registry import STAGES, Stage, StageContext, get_stage, register_stage, stage_help, stage_plan
 from walt.stages.store import StageEntry, StageStore
 

@@ -34,7 +34,7 @@ class DestroyProcessGroupAtExit(Callback):
 class PlanWriter(BasePredictionWriter):
     """Write ``trainer.predict``'s plans as one ``{scene token: (8, 3) float32 poses}`` pickle.
 
-    Works with any planner whose ``predict_step`` returns ``{"token": [...], "poses": (B, 8, 3)}``.
+    Works with any planner whose ``predict_step`` returns ``{"scene_token": [...], "poses": (B, 8, 3)}``.
     Under DDP every rank's plans are gathered to rank 0, which writes the file atomically; the
     scenes a distributed sampler repeats to even out the ranks collapse onto their token.
     """
@@ -47,7 +47,7 @@ class PlanWriter(BasePredictionWriter):
         plans = {}
         for out in predictions:
             poses = out["poses"].float().cpu().numpy()
-            plans.update(zip(out["token"], poses, strict=True))
+            plans.update(zip(out["scene_token"], poses, strict=True))
         if torch.distributed.is_available() and torch.distributed.is_initialized():
             parts = [None] * torch.distributed.get_world_size()
             torch.distributed.all_gather_object(parts, plans)

@@ -102,14 +102,14 @@ class PlannerTask(TrainingTask):
             self.log(f"val/{name}", value, sync_dist=True, prog_bar=name == "ade", batch_size=n)
 
     def predict_step(self, batch, batch_idx):
-        return {"token": list(batch["token"]), "poses": self.plan(batch).float().cpu()}
+        return {"scene_token": list(batch["scene_token"]), "poses": self.plan(batch).float().cpu()}
 
     # ------------------------------------------------------------------ test: the PDM score
 
     def attach_scorer(self, scorer) -> None:
         """Score ``trainer.test`` batches with a ``walt.eval.split.BatchScorer`` (PDMS and EPDMS per scene,
         de-duplicated across DDP ranks by ``scene_idx``); it is not part of the checkpoint."""
-        from walt.eval.metric import PDMScore
+        from walt.eval.pdm_metric import PDMScore
 
         self.scorer = scorer
         self.pdm = PDMScore()
@@ -118,7 +118,7 @@ class PlannerTask(TrainingTask):
         if getattr(self, "scorer", None) is None:
             raise RuntimeError("trainer.test scores plans with the PDM score: call task.attach_scorer(...) first")
         plans = self.plan(batch)
-        rows, states = self.scorer(list(batch["token"]), plans.double().cpu().numpy())
+        rows, states = self.scorer(list(batch["scene_token"]), plans.double().cpu().numpy())
         self.pdm.update(batch["scene_idx"], rows, states)
         for name, value in open_loop_errors(plans, batch["trajectory"]).items():
             self.log(f"test/{name}", value, sync_dist=True, batch_size=len(plans))
@@ -139,6 +139,6 @@ def plan_split(task: PlannerTask, dataset, batch_size: int = 256, progress: bool
     for start in tqdm(starts, desc=f"planning {dataset.split}", unit="batch", disable=not progress):
         batch = dataset.__getitems__(list(range(start, min(start + batch_size, len(dataset)))))
         batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        for token, poses in zip(batch["token"], task.plan(batch).float().cpu().numpy(), strict=True):
+        for token, poses in zip(batch["scene_token"], task.plan(batch).float().cpu().numpy(), strict=True):
             out[token] = poses
     return out

@@ -16,8 +16,8 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from walt.data.navsim.geometry import quaternion_yaw
-from walt.data.synth.expert import LENGTH, REAR_TO_CENTER, WIDTH
 from walt.data.synth.roadmap import RoadMap
+from walt.vehicle import LENGTH, REAR_TO_CENTER, WIDTH
 
 STATIC = ("drivable", "lane_lines", "stop_zones")
 DYNAMIC = ("vehicles", "ego", "red_lights")

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from walt.data.navsim.pickle_io import RestrictedUnpickler, UnsafePickleError, _plain
+from walt.data.navsim.pickle_io import RestrictedUnpickler, UnsafePickleError, plain_arrays
 from walt.data.token_store import TokenStoreError, TokenStoreWriter, write_token_store
 
 __all__ = ["encode_to_store", "import_navsim_cache", "read_feature_file", "write_token_store"]
@@ -60,7 +60,7 @@ def read_feature_file(path: str | Path) -> dict[str, torch.Tensor]:
     path = Path(path)
     try:
         with gzip.open(path, "rb") as f:
-            obj = _plain(TorchRestrictedUnpickler(f).load())
+            obj = plain_arrays(TorchRestrictedUnpickler(f).load())
     except UnsafePickleError as e:
         raise TokenStoreError(f"{path}: unsafe pickle: {e}") from None
     except (OSError, EOFError, pickle.UnpicklingError, ValueError, RuntimeError) as e:
@@ -134,7 +134,7 @@ def encode_to_store(
     pool: str | None = None,
     shard_rows: int | None = None,
 ) -> Path:
-    """Run ``encoder(batch) -> (B, M, d_w)`` over ``batches`` (each with ``batch["token"]``) into a store."""
+    """Run ``encoder(batch) -> (B, M, d_w)`` over ``batches`` (each with ``batch["scene_token"]``) into a store."""
     writer = None
     with torch.inference_mode():
         for batch in batches:
@@ -152,7 +152,7 @@ def encode_to_store(
                 )
                 if writer.rows_done:
                     raise TokenStoreError(f"{out}: already holds rows")
-            writer.append(list(batch["token"]), values)
+            writer.append(list(batch["scene_token"]), values)
     if writer is None:
         raise TokenStoreError("no batches to encode")
     return writer.close(splits)

@@ -112,28 +112,28 @@ class RestrictedUnpickler(pickle.Unpickler):
         raise UnsafePickleError(f"refusing to load global {module}.{name}: logs may contain only builtins and numpy")
 
 
-def _plain(obj: Any) -> Any:
+def plain_arrays(obj: Any) -> Any:
     """Replace the checked arrays inside containers by plain ndarray views."""
     if isinstance(obj, _CheckedArray):
         arr = obj.view(np.ndarray)
         if arr.dtype == object:  # elements were unpickled by the same restricted unpickler
             out = np.empty(arr.shape, dtype=object)
             for i, x in enumerate(arr.flat):
-                out.flat[i] = _plain(x)
+                out.flat[i] = plain_arrays(x)
             return out
         return arr
     if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
+        return {k: plain_arrays(v) for k, v in obj.items()}
     if isinstance(obj, list):
-        return [_plain(v) for v in obj]
+        return [plain_arrays(v) for v in obj]
     if isinstance(obj, tuple):
-        return tuple(_plain(v) for v in obj)
+        return tuple(plain_arrays(v) for v in obj)
     return obj
 
 
 def loads(data: bytes) -> Any:
     """Unpickle ``data`` with the restricted unpickler."""
-    return _plain(RestrictedUnpickler(io.BytesIO(data)).load())
+    return plain_arrays(RestrictedUnpickler(io.BytesIO(data)).load())
 
 
 def read_log(path: str | os.PathLike) -> list[dict]:
@@ -145,7 +145,7 @@ def read_log(path: str | os.PathLike) -> list[dict]:
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            frames = _plain(RestrictedUnpickler(f).load())
+            frames = plain_arrays(RestrictedUnpickler(f).load())
     except UnsafePickleError as e:
         raise LogFormatError(path, None, f"unsafe pickle: {e}") from None
     except MemoryError:

@@ -6,9 +6,9 @@ import numpy as np
 import shapely
 
 from walt.data.behavior import CLASS_INDEX, OTHER
-from walt.data.synth.expert import HALF_LENGTH, REAR_TO_CENTER, WIDTH
 from walt.data.synth.roadmap import RoadMap
 from walt.data.synth.simulate import DT, Trace
+from walt.vehicle import HALF_LENGTH, REAR_TO_CENTER, WIDTH
 
 HORIZON = 4.0
 CHECKS = ("drivable", "collision", "red_light", "oncoming")

@@ -16,13 +16,7 @@ from shapely.geometry import LineString
 from walt.data.synth.polyline import Polyline, wrap
 from walt.data.synth.roadmap import RoadMap
 from walt.data.synth.traffic import IDM, LOOKAHEAD, STOP_MARGIN, Occupancy, PathFollower, leader_gap, light_gap
-
-# nuPlan's Chrysler Pacifica (NAVSIM's ego), rear-axle reference
-LENGTH, WIDTH = 5.176, 2.297
-FRONT, REAR = 4.049, 1.127  # rear axle to front / rear bumper
-WHEEL_BASE = 3.089
-REAR_TO_CENTER = LENGTH / 2 - REAR  # 1.461
-HALF_LENGTH = LENGTH / 2
+from walt.vehicle import HALF_LENGTH, REAR_TO_CENTER, WHEEL_BASE, WIDTH
 
 A_LAT = 2.0  # m/s^2 allowed on curves
 YAW_RATE = 0.7  # rad/s allowed on curves

@@ -22,9 +22,10 @@ from walt.data.navsim import ReadPolicy, cut_log, parse_frames, write_log
 from walt.data.synth.annotate import recorded_label, scene_clean, step_violations
 from walt.data.synth.config import SCORED_SPLITS, SPLITS, WorldConfig
 from walt.data.synth.logwriter import episode_frames
-from walt.data.synth.metric_cache import build_metric_cache, write_metric_cache
+from walt.data.synth.metric_cache import build_metric_cache
 from walt.data.synth.scenarios import TEMPLATES
 from walt.data.synth.simulate import DT, Episode, Trace, simulate
+from walt.eval.metric_cache import write_metric_cache
 from walt.utils.io import atomic_write_json, atomic_write_text
 from walt.utils.keyed_random import keyed_permutation
 

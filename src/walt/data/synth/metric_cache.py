@@ -1,45 +1,17 @@
-"""Metric caches: what the PDM scorer needs per scored scene, built from the logged frames.
-
-A format of our own modelled on navsim's ``MetricCache``, holding only builtins and numpy so the
-restricted unpickler reads it. One lzma-compressed pickle per scene at
-``metric_cache/<split>/<log_name>/unknown/<token>/metric_cache.pkl`` (navsim's layout) with a
-``metadata/metric_cache_metadata_node_0.csv`` index. Fields:
-
-- ``format`` ``"walt-metric-cache"``, ``version``, ``token``, ``log_name``, ``map_name``, ``timestamp_us``
-- ``ego_state`` (7,): global rear-axle x, y, heading, vx, vy, ax, ay (body frame) at t = 0
-- ``human_trajectory`` (8, 3): the logged future, rear-axle poses at 0.5 ... 4 s in the current frame
-- ``past_human_trajectory``: ``states`` (4, 7) global at -1.5 ... 0 s and ``times_s`` (4,)
-- ``observation``: the other objects from the 2 Hz logged boxes of t = 0 ... 5 s, with navsim's
-  rules — linear interpolation at 0.1 s (heading unwrapped), present between first and last
-  sighting, a single sighting held for every step, size/type/velocity/heading of the first
-  sighting: ``tokens`` (N,), ``types`` (N,), ``sizes`` (N, 3) l/w/h, ``first_velocity`` (N, 2) global,
-  ``first_heading`` (N,), ``times_s`` (51,), ``poses`` (51, N, 3) global centre x, y, heading (NaN when absent),
-  ``velocities`` (51, N, 2) global
-- ``drivable_map``: per layer (ROADBLOCK, LANE, LANE_CONNECTOR, INTERSECTION) ``ids`` and exterior
-  ``polygons`` of the objects within 100 m of the ego centre
-- ``route_lane_ids`` [str], ``centerline`` (M, 3) the route centerline (x, y, heading at 0.5 m)
-- ``traffic_lights``: on-route and nearby lane connectors with lights: ``ids`` (L,), ``polygons``,
-  ``on_route`` (L,), ``is_red`` (9, L) at the 2 Hz frames of 0 ... 4 s, ``is_red_10hz`` (41, L)
-  zero-order held (step j uses frame floor(j / 5))
-- ``pdm_closed``: ``None``, filled by the reference stage
-"""
+"""Metric caches of the embedded world, built from the logged frames (the format, its reader and
+writer: ``walt.eval.metric_cache``)."""
 
 from __future__ import annotations
-
-import lzma
-import pickle
-from pathlib import Path
 
 import numpy as np
 from shapely.geometry import Point
 
 from walt.data.navsim.geometry import absolute_to_relative, quaternion_yaw, relative_to_absolute
-from walt.data.synth.expert import REAR_TO_CENTER
 from walt.data.synth.logwriter import route_centerline
 from walt.data.synth.roadmap import LAYERS, RoadMap
-from walt.utils.io import atomic_write_bytes
+from walt.eval.metric_cache import FORMAT, FORMAT_VERSION
+from walt.vehicle import REAR_TO_CENTER
 
-FORMAT_VERSION = 1
 MAP_RADIUS = 100.0
 STEPS_5S = 51
 
@@ -52,7 +24,7 @@ def _ego_state(frame: dict) -> np.ndarray:
     return np.array([*_pose(frame), *np.asarray(frame["ego_dynamic_state"], dtype=float)])
 
 
-def _observation(frames: list[dict], times: np.ndarray) -> dict:
+def observed_objects(frames: list[dict], times: np.ndarray) -> dict:
     """Objects of frames (t = 0 ... 5 s at 2 Hz) interpolated at 0.1 s with navsim's rules."""
     sightings: dict[str, list] = {}
     meta: dict[str, tuple] = {}
@@ -127,7 +99,7 @@ def build_metric_cache(road: RoadMap, route: list[int], frames: list[dict], curr
     past = frames[current - 3 : current + 1]
     t_now = now["timestamp"]
     return {
-        "format": "walt-metric-cache",
+        "format": FORMAT,
         "version": FORMAT_VERSION,
         "token": now["token"],
         "log_name": now["log_name"],
@@ -139,7 +111,7 @@ def build_metric_cache(road: RoadMap, route: list[int], frames: list[dict], curr
             "states": np.stack([_ego_state(f) for f in past]),
             "times_s": np.array([(f["timestamp"] - t_now) / 1e6 for f in past]),
         },
-        "observation": _observation(frames[current : current + 11], times),
+        "observation": observed_objects(frames[current : current + 11], times),
         "drivable_map": drivable,
         "route_lane_ids": [str(i) for i in route_lanes],
         "centerline": _centerline(road, route, ego),
@@ -157,20 +129,3 @@ def build_metric_cache(road: RoadMap, route: list[int], frames: list[dict], curr
 def _centerline(road: RoadMap, route: list[int], ego: np.ndarray) -> np.ndarray:
     line = route_centerline(road, route, ego)
     return line.at(np.append(np.arange(0.0, line.length, 0.5), line.length))
-
-
-def cache_path(root: Path, log_name: str, token: str) -> Path:
-    return Path(root) / log_name / "unknown" / token / "metric_cache.pkl"
-
-
-def write_metric_cache(root: Path, cache: dict) -> Path:
-    path = cache_path(root, cache["log_name"], cache["token"])
-    atomic_write_bytes(path, lzma.compress(pickle.dumps(cache, protocol=4), preset=0))
-    return path
-
-
-def read_metric_cache(path: str | Path) -> dict:
-    from walt.data.navsim.pickle_io import loads
-
-    with lzma.open(path, "rb") as f:
-        return loads(f.read())

@@ -10,6 +10,7 @@ from walt.data.behavior import class_name
 from walt.data.navsim import read_log
 from walt.data.navsim.geometry import absolute_to_relative, quaternion_yaw
 from walt.data.synth.roadmap import RoadMap
+from walt.vehicle import LENGTH, REAR_TO_CENTER, WIDTH
 
 COMMANDS = ("left", "straight", "right", "unknown")
 VIEW = (-30.0, 60.0, -40.0, 40.0)  # x (behind, ahead), y (right, left) in metres, ego frame
@@ -77,7 +78,7 @@ def render_scene(frames: list[dict], current: int, road: RoadMap, path: str | Pa
             fill(_box(rel[0], rel[1], rel[2], box[3], box[4]), color="#1f77b4", alpha=alpha, lw=0)
     hist = absolute_to_relative(np.stack([_pose(f) for f in frames[current - 3 : current + 1]]), ego)
     fut = absolute_to_relative(np.stack([_pose(f) for f in frames[current + 1 : current + 9]]), ego)
-    fill(_box(1.461, 0.0, 0.0, 5.176, 2.297), color="#ff7f0e", lw=0)
+    fill(_box(REAR_TO_CENTER, 0.0, 0.0, LENGTH, WIDTH), color="#ff7f0e", lw=0)
     plot(hist[:, :2], color="#ff7f0e", marker="o", ms=3, lw=1)
     plot(np.vstack([[0, 0], fut[:, :2]]), color="#9467bd", marker=".", ms=5, lw=1.5)
     walt = now.get("walt", {})

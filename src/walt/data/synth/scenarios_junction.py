@@ -9,10 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 from walt.data.synth.builders import Arm, Ids, junction, movement
-from walt.data.synth.expert import FRONT, Expert
+from walt.data.synth.expert import Expert
 from walt.data.synth.scenario_common import AgentFactory, first_time
 from walt.data.synth.simulate import Episode
 from walt.data.synth.traffic import STOP_MARGIN
+from walt.vehicle import FRONT_LENGTH
 
 DURATION = 22.0
 YELLOW, CLEARANCE = 3.0, 2.0
@@ -69,7 +70,7 @@ def _route(j, road, arm, kind, rng):
 
 def _s_for_distance(road, lane, distance):
     """Rear-axle arc length on ``lane`` putting the front bumper ``distance`` before its end."""
-    return road.lanes[lane].centerline.length - distance - FRONT
+    return road.lanes[lane].centerline.length - distance - FRONT_LENGTH
 
 
 def _cross_traffic(make, j, road, rng, ego_arm, skip_lanes=()):
@@ -92,7 +93,7 @@ def _cross_traffic(make, j, road, rng, ego_arm, skip_lanes=()):
 
 def _distance_to_line(road, lane, trace):
     s, _ = road.lanes[lane].centerline.project(trace.ego[:, :2])
-    return road.lanes[lane].centerline.length - s - FRONT
+    return road.lanes[lane].centerline.length - s - FRONT_LENGTH
 
 
 class _Driver:
