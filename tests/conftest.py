@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
 import pytest
 
-from helpers import write_toy_logs
+from helpers import walt_train, write_toy_logs
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -43,3 +44,12 @@ def tiny_root(tmp_path_factory) -> Path:
     command-line test shares (``walt_train(tiny_root, ...)``): the world, world model and tokens are
     built once, and each test adds the stages it needs."""
     return tmp_path_factory.mktemp("tiny")
+
+
+@pytest.fixture(scope="session")
+def pipeline(tiny_root):
+    """``walt-train stage=all scale=tiny`` without an experiment: the world, the data summary, the
+    world model and its token store in ``tiny_root``; (root, that run's stages.json)."""
+    walt_train(tiny_root)
+    runs = sorted((tiny_root / "walt-outputs" / "logs" / "all" / "runs").iterdir())
+    return tiny_root, json.loads((runs[-1] / "stages.json").read_text())

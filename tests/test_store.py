@@ -62,15 +62,22 @@ def test_registry(monkeypatch):
 
     import walt.stages.registry as reg
 
-    register_stage("zz_late", help="late", order=99)(lambda cfg, ctx: {})
-    register_stage("aa_early", help="early", order=-5, applies=lambda cfg: cfg.get("use_early", False))(
+    register_stage("extra", help="after eval", after=("eval",))(lambda cfg, ctx: {})
+    register_stage("early", help="after world", after=("world",), applies=lambda cfg: cfg.get("use_early", False))(
         lambda cfg, ctx: {}
     )
+    order = reg.chain()
+    shipped = ["world", "data", "world_model", "tokens", "tokenizer", "planner", "reference", "eval"]
+    assert [n for n in order if n in shipped] == shipped and order[-2:] == ["extra", "early"]  # ties: registered first
+    for s in order:  # every stage runs after the stages it reads
+        assert all(order.index(a) < order.index(s) for a in reg.STAGES[s].after), s
     plan = [s.name for s in reg.stage_plan(OmegaConf.create({"stage": "all", "use_early": True}))]
-    assert plan[0] == "aa_early" and plan[-1] == "zz_late" and "data" in plan
-    assert "aa_early" not in [s.name for s in reg.stage_plan(OmegaConf.create({"stage": "all"}))]
+    assert plan == [n for n in order if n in plan] and {"early", "extra", "data"} <= set(plan)
+    assert "early" not in [s.name for s in reg.stage_plan(OmegaConf.create({"stage": "all"}))]
+    with pytest.raises(ValueError, match="unregistered stage"):
+        register_stage("orphan", help="?", after=("nope",))(lambda cfg, ctx: {})
     assert [s.name for s in stage_plan(OmegaConf.create({"stage": "data"}))] == ["data"]
     with pytest.raises(ValueError, match="unknown stage 'nope'; known stages: all, .*data"):
         get_stage("nope")
     with pytest.raises(ValueError, match="taken"):
-        register_stage("data", help="again", order=0)(lambda cfg, ctx: {})
+        register_stage("data", help="again")(lambda cfg, ctx: {})

@@ -65,7 +65,7 @@ def representation_analysis(root: Path, n: int = 1000, seed: int = 0) -> dict:
     summary = {name: s.summary() for name, s in stats.items()} | {"samples": len(samples["scene_token"])}
     atomic_write_json(out / "representation.json", summary)
     lines = [
-        f"# Trajectory representations on {len(samples['token'])} test scenes",
+        f"# Trajectory representations on {len(samples['scene_token'])} test scenes",
         "",
         "![representations](representation.png)",
         "",

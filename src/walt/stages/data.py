@@ -29,7 +29,7 @@ SCENE_KEYS = (
 )
 
 
-@register_stage("data", help="index the logs of every split and summarise them", order=20)
+@register_stage("data", help="index the logs of every split and summarise them", after=("world",))
 def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     from walt.data.behavior import RULE_VERSION
     from walt.data.index import INDEX_VERSION

@@ -176,7 +176,7 @@ def _to_tensorboard(logdir: Path, result: dict, table: str, step: int) -> None:
 @register_stage(
     "eval",
     help="score plans with NAVSIM's PDMS (v1.1) and EPDMS (v2.2): per-scene CSV, summary, table row",
-    order=70,
+    after=("planner", "reference"),
     applies=lambda cfg: (
         bool(OmegaConf.select(cfg, "eval.predictions")) or OmegaConf.select(cfg, "planner.target") in TARGETS
     ),

@@ -156,7 +156,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
 @register_stage(
     "planner",
     help="Stage 2: train the rectified-flow planner (raw waypoints, Stage 1 latents, REPA-Traj, blind)",
-    order=60,
+    after=("tokenizer", "tokens"),
     applies=lambda cfg: OmegaConf.select(cfg, "planner.target") in TARGETS,
 )
 def run_planner(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:

@@ -92,7 +92,7 @@ def build_references(cfg: DictConfig) -> StageEntry:
 @register_stage(
     "reference",
     help="PDM-Closed reference per scored scene (IDM proposals from the present only), beside the metric cache",
-    order=65,
+    after=("data",),
     applies=has_metric_cache,
 )
 def run_reference(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:

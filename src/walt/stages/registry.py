@@ -1,8 +1,13 @@
 """The stage registry behind ``walt-train stage=<name>``.
 
-A stage is a function ``run(cfg, ctx) -> dict`` registered under a name. ``stage=all`` runs the
-chain: every registered stage whose ``applies(cfg)`` is true, in ``order``. Modules register
-their stages on import (see ``walt.stages.__init__``).
+A stage is a function ``run(cfg, ctx) -> dict`` registered under a name with the stages whose
+outputs it reads (``after``). ``stage=all`` runs the chain: every registered stage whose
+``applies(cfg)`` is true, in an order where each stage comes after what it reads (among the
+stages ready at a step, the one registered first). Modules register their stages on import, in
+``walt.stages.__init__``; the graph of the shipped stages:
+
+    world ─> data ─> world_model ─> tokens ─> tokenizer ─> planner ─> eval
+                 └─────────────────────────────────────> reference ──┘
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ class Stage:
     name: str
     run: StageFn
     help: str
-    order: int
+    after: tuple[str, ...]
     applies: Callable[[DictConfig], bool]
 
 
@@ -42,14 +47,17 @@ STAGES: dict[str, Stage] = {}
 
 
 def register_stage(
-    name: str, *, help: str, order: int, applies: Callable[[DictConfig], bool] | None = None
+    name: str, *, help: str, after: tuple[str, ...] = (), applies: Callable[[DictConfig], bool] | None = None
 ) -> Callable[[StageFn], StageFn]:
-    """Decorator: register ``fn`` as stage ``name`` at position ``order`` of the ``all`` chain."""
+    """Decorator: register ``fn`` as stage ``name``, run after the stages named in ``after``."""
 
     def decorate(fn: StageFn) -> StageFn:
         if name in STAGES or name == "all":
             raise ValueError(f"stage name '{name}' is taken")
-        STAGES[name] = Stage(name, fn, help, order, applies or (lambda cfg: True))
+        unknown = [a for a in after if a not in STAGES]
+        if unknown:
+            raise ValueError(f"stage '{name}' comes after unregistered stage(s) {unknown}: register those first")
+        STAGES[name] = Stage(name, fn, help, tuple(after), applies or (lambda cfg: True))
         return fn
 
     return decorate
@@ -57,18 +65,32 @@ def register_stage(
 
 def get_stage(name: str) -> Stage:
     if name not in STAGES:
-        raise ValueError(f"unknown stage '{name}'; known stages: all, {', '.join(sorted(STAGES))}")
+        raise ValueError(f"unknown stage '{name}'; known stages: all, {', '.join(chain())}")
     return STAGES[name]
+
+
+def chain() -> list[str]:
+    """Every registered stage, each after the stages it reads; ties go to the one registered first."""
+    done: list[str] = []
+    pending = list(STAGES)  # registration order
+    while pending:
+        ready = next(n for n in pending if all(a in done for a in STAGES[n].after))  # `after` is registered first
+        done.append(ready)
+        pending.remove(ready)
+    return done
 
 
 def stage_plan(cfg: DictConfig) -> list[Stage]:
     """The stages ``cfg.stage`` asks for, in the order they run."""
     if cfg.stage == "all":
-        return [s for s in sorted(STAGES.values(), key=lambda s: s.order) if s.applies(cfg)]
+        return [STAGES[n] for n in chain() if STAGES[n].applies(cfg)]
     return [get_stage(str(cfg.stage))]
 
 
 def stage_help() -> str:
     lines = [f"  {'all':<12} the chain for the chosen experiment (default)"]
-    lines += [f"  {s.name:<12} {s.help}" for s in sorted(STAGES.values(), key=lambda s: s.order)]
+    for n in chain():
+        s = STAGES[n]
+        needs = f" (after {', '.join(s.after)})" if s.after else ""
+        lines.append(f"  {n:<12} {s.help}{needs}")
     return "\n".join(lines)

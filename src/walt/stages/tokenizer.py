@@ -105,7 +105,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
 @register_stage(
     "tokenizer",
     help="Stage 1: train the dual-branch trajectory tokenizer (ae, walt, jepa; repa reuses jepa's)",
-    order=50,
+    after=("tokens",),
     applies=lambda cfg: OmegaConf.select(cfg, "tokenizer.objective") in OBJECTIVES,
 )
 def run_tokenizer(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:

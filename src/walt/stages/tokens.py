@@ -83,7 +83,7 @@ def encode_splits(
 @register_stage(
     "tokens",
     help="encode every scene with the frozen world model into the token store (walt-cache)",
-    order=40,
+    after=("world_model",),
     applies=lambda cfg: OmegaConf.select(cfg, "world_model.kind") == "embedded",
 )
 def run_tokens(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:

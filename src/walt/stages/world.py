@@ -68,7 +68,7 @@ def summarize_world(logs: list[dict]) -> dict[str, Any]:
 @register_stage(
     "world",
     help="generate the embedded driving world: NAVSIM-format logs, maps, metric caches",
-    order=10,
+    after=(),
     applies=lambda cfg: OmegaConf.select(cfg, "world.kind") == "embedded",
 )
 def run_world(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:

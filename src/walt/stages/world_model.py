@@ -123,7 +123,7 @@ def _best_score(ckpt) -> float:
 @register_stage(
     "world_model",
     help="pretrain the embedded BEV world model on train (val selects the checkpoint), then freeze it",
-    order=30,
+    after=("data",),
     applies=lambda cfg: OmegaConf.select(cfg, "world_model.kind") == "embedded",
 )
 def run_world_model(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:

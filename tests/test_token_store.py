@@ -1,0 +1,228 @@
+"""The token store: round trip, resume, corruption, pooling, external models' features, and the
+DataModule serving a store's tokens."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from walt.data.token_store import TokenStore, TokenStoreError, TokenStoreWriter, pool_tokens, write_token_store
+from walt.world_model.external import import_navsim_cache, read_feature_file
+
+EXE = Path(sys.executable).parent
+
+
+# ---------------------------------------------------------------------------------------------- token store
+
+
+def _rows(n, shape=(4, 3), seed=0):
+    rng = np.random.default_rng(seed)
+    return [f"tok{i:04d}" for i in range(n)], rng.standard_normal((n, *shape)).astype(np.float32)
+
+
+def _writer(root, **kw):
+    return TokenStoreWriter(root, name="test", config_hash="h1", token_shape=(4, 3), shard_rows=10, **kw)
+
+
+def test_store_round_trip(tmp_path):
+    tokens, values = _rows(35)
+    write_token_store(
+        tmp_path,
+        [(tokens[i : i + 7], values[i : i + 7]) for i in range(0, 35, 7)],
+        ["train"],
+        name="test",
+        config_hash="h1",
+        token_shape=(4, 3),
+        shard_rows=10,
+    )
+    store = TokenStore(tmp_path, "h1")
+    assert len(store) == 35 and len(store.manifest["shards"]) == 4 and store.token_shape == (4, 3)
+    pick = ["tok0031", "tok0002", "tok0019"]
+    np.testing.assert_allclose(store.read(store.rows(pick)), values[[31, 2, 19]], rtol=1e-3, atol=1e-3)
+    assert store.read(store.rows(pick)).dtype == np.float16
+    store.verify()
+    with pytest.raises(KeyError, match="scene nope: not in the token store"):
+        store.rows(["nope"])
+    with pytest.raises(TokenStoreError, match="stale"):
+        TokenStore(tmp_path, "other-hash")
+
+
+def test_interrupted_write_resumes_without_duplicates(tmp_path):
+    tokens, values = _rows(35)
+    whole = tmp_path / "whole"
+    write_token_store(
+        whole, [(tokens, values)], ["all"], name="test", config_hash="h1", token_shape=(4, 3), shard_rows=10
+    )
+    part = tmp_path / "part"
+    w = _writer(part)
+    w.append(tokens[:23], values[:23])  # two shards of 10 written, 3 rows buffered: then the process dies
+    del w
+    w = _writer(part)
+    assert w.rows_done == 20
+    w.append(tokens[20:], values[20:])
+    w.close(["all"])
+    a, b = TokenStore(whole), TokenStore(part)
+    assert a.manifest["tokens"] == b.manifest["tokens"]
+    for sa, sb in zip(a.manifest["shards"], b.manifest["shards"], strict=True):
+        assert (whole / sa["file"]).read_bytes() == (part / sb["file"]).read_bytes()
+
+
+def test_corruption_is_detected_and_named(tmp_path):
+    tokens, values = _rows(30)
+    write_token_store(
+        tmp_path, [(tokens, values)], ["all"], name="test", config_hash="h1", token_shape=(4, 3), shard_rows=10
+    )
+    shard = tmp_path / "tokens-00001.npy"
+    data = bytearray(shard.read_bytes())
+    data[-5] ^= 0xFF  # same size, different bytes
+    shard.write_bytes(bytes(data))
+    with pytest.raises(TokenStoreError, match=r"tokens-00001\.npy: checksum mismatch"):
+        TokenStore(tmp_path).verify()
+    shard.write_bytes(bytes(data[: len(data) // 2]))  # truncated
+    with pytest.raises(TokenStoreError, match=r"tokens-00001\.npy"):
+        TokenStore(tmp_path)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    manifest["rows"] = 31
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    shard.write_bytes(bytes(data[: len(data) // 2]))
+    with pytest.raises(TokenStoreError):
+        TokenStore(tmp_path)
+
+
+def test_bad_rows_are_refused(tmp_path):
+    w = _writer(tmp_path)
+    with pytest.raises(TokenStoreError, match=r"expected 2 rows of tokens \(4, 3\)"):
+        w.append(["a", "b"], np.zeros((2, 5, 3)))
+    with pytest.raises(TokenStoreError, match="scene b: non-finite"):
+        w.append(["a", "b"], np.stack([np.zeros((4, 3)), np.full((4, 3), np.nan)]))
+    w.append(["a"], np.zeros((1, 4, 3)))
+    w.append(["a"], np.zeros((1, 4, 3)))
+    with pytest.raises(TokenStoreError, match="scene a was written twice"):
+        w.close(["all"])
+
+
+def test_pooled_storage():
+    tokens = np.arange(2 * 64 * 3, dtype=np.float32).reshape(2, 64, 3)
+    pooled = pool_tokens(tokens, (8, 8), "avg4x4")
+    grid = tokens.reshape(2, 8, 8, 3)
+    np.testing.assert_allclose(pooled[:, 0], grid[:, 0:2, 0:2].mean(axis=(1, 2)))
+    np.testing.assert_allclose(pooled[:, 5], grid[:, 2:4, 2:4].mean(axis=(1, 2)))  # cell (1, 1) of 4 x 4
+    assert pool_tokens(tokens, (8, 8), "mean").shape == (2, 1, 3)
+    with pytest.raises(TokenStoreError, match="unknown pooling"):
+        pool_tokens(tokens, (8, 8), "max")
+
+
+# ---------------------------------------------------------------------------------------------- external models
+
+
+def _write_feature(path, obj):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with gzip.open(path, "wb", compresslevel=1) as f:
+        pickle.dump(obj, f)
+
+
+def test_navsim_cache_import(tmp_path):
+    values = {}
+    for log in ("log_a", "log_b"):
+        for k in range(3):
+            token = f"{log}{k:014d}"
+            values[token] = torch.randn(5, 6)
+            _write_feature(tmp_path / "cache" / log / token / "wm.gz", {"wm_tokens": values[token], "x": torch.ones(1)})
+    import_navsim_cache(
+        tmp_path / "cache",
+        tmp_path / "store",
+        feature="wm",
+        key="wm_tokens",
+        name="ext",
+        config_hash="e1",
+        progress=False,
+    )
+    store = TokenStore(tmp_path / "store", "e1")
+    token = "log_b00000000000001"
+    np.testing.assert_allclose(store.read(store.rows([token]))[0], values[token].numpy(), atol=2e-3)
+    with pytest.raises(TokenStoreError, match="no tensor 'absent'"):
+        import_navsim_cache(
+            tmp_path / "cache",
+            tmp_path / "s2",
+            feature="wm",
+            key="absent",
+            name="ext",
+            config_hash="e1",
+            progress=False,
+        )
+
+
+class _Evil:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_feature_files_cannot_run_code(tmp_path):
+    marker = tmp_path / "pwned"
+    _write_feature(tmp_path / "evil.gz", {"wm_tokens": _Evil(marker)})
+    with pytest.raises(TokenStoreError, match="unsafe pickle"):
+        read_feature_file(tmp_path / "evil.gz")
+    assert not marker.exists()
+
+
+# ---------------------------------------------------------------------------------------------- integration
+
+
+def test_datamodule_serves_the_stores_tokens(pipeline):
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from walt._conf import config_dir
+
+    root, record = pipeline
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        cfg = compose("train", overrides=["scale=tiny", f"paths.root={root / 'walt-outputs'}", "data.progress=false"])
+    dm = instantiate(cfg.data)
+    dm.setup()
+    batch = dm.datasets["test"].__getitems__([0, 5, 2])
+    store = TokenStore(record["stages"]["tokens"]["path"])
+    assert batch["wm_tokens"].shape == (3, 64, 32) and batch["wm_tokens"].dtype == torch.float16
+    np.testing.assert_array_equal(batch["wm_tokens"].numpy(), store.read(store.rows(batch["scene_token"])))
+    assert cfg.data.token_store_hash == record["stages"]["world_model"]["hash"] == store.config_hash
+    stale = instantiate(cfg.data, token_store_hash="0000")
+    with pytest.raises(TokenStoreError, match="stale"):
+        stale.setup()
+
+
+def test_walt_cache_verify(pipeline, tmp_path):
+    root, record = pipeline
+    exe = shutil.which("walt-cache") or str(EXE / "walt-cache")
+    copy = tmp_path / "store"
+    shutil.copytree(record["stages"]["tokens"]["path"], copy)
+    ok = subprocess.run([exe, "verify", str(copy)], capture_output=True, text=True)
+    assert ok.returncode == 0 and "every checksum matches" in ok.stdout
+    shard = copy / "tokens-00000.npy"
+    data = bytearray(shard.read_bytes())
+    data[-1] ^= 0x01
+    shard.write_bytes(bytes(data))
+    bad = subprocess.run([exe, "verify", str(copy)], capture_output=True, text=True)
+    assert bad.returncode != 0 and "tokens-00000.npy: checksum mismatch" in bad.stderr
+
+
+def test_memory_maps_pickle_by_reference(tmp_path):
+    """DDP spawn pickles the DataModule: stores must travel as paths, not as copies of their shards."""
+    tokens, values = _rows(40)
+    write_token_store(tmp_path, [(tokens, values)], ["all"], name="test", config_hash="h1", token_shape=(4, 3))
+    store = TokenStore(tmp_path, "h1")
+    blob = pickle.dumps(store)
+    assert len(blob) < 1000
+    again = pickle.loads(blob)
+    np.testing.assert_array_equal(again.read(np.array([3, 7])), store.read(np.array([3, 7])))
