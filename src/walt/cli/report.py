@@ -74,6 +74,34 @@ def paired_difference(
     return float(diffs.mean()), float(lo), float(hi), len(seeds)
 
 
+def _flops_table(runs) -> list[str]:
+    """One row per distinct planner shape among the runs."""
+    lines = [
+        "",
+        "## FLOPs per sample and denoising step (trajectory head, world model excluded)",
+        "",
+        "| planner | raw step (MFLOPs) | latent step | decoder | latent + decoder | reduction |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    seen = set()
+    for r in runs:
+        f = r.get("flops")
+        if not f:
+            continue
+        key = (f["raw_step"], f["latent_step"], f["decoder"])
+        if key in seen:
+            continue
+        seen.add(key)
+        shape = r["config"]["planner"]["model"]
+        lines.append(
+            f"| H {shape['hidden']}, {shape['dual_blocks']}+{shape['single_blocks']} blocks, "
+            f"{r['planner'].get('condition_tokens', '?')} condition tokens | {f['raw_step'] / 1e6:.2f} | "
+            f"{f['latent_step'] / 1e6:.2f} | {f['decoder'] / 1e6:.2f} | {f['latent_step_with_decoder'] / 1e6:.2f} | "
+            f"{100 * f['reduction']:.1f}% |"
+        )
+    return lines
+
+
 def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
     runs = _latest_per_key(find_results(root))
     found = {e for e, _ in runs}
@@ -120,29 +148,7 @@ def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
             f"| {e} | {d1[3]} | {100 * d1[0]:+.2f} | [{100 * d1[1]:+.2f}, {100 * d1[2]:+.2f}] | "
             f"{100 * d2[0]:+.2f} | [{100 * d2[1]:+.2f}, {100 * d2[2]:+.2f}] |"
         )
-    lines += [
-        "",
-        "## FLOPs per sample and denoising step (trajectory head, world model excluded)",
-        "",
-        "| planner | raw step (MFLOPs) | latent step | decoder | latent + decoder | reduction |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
-    seen = set()
-    for r in runs.values():
-        f = r.get("flops")
-        if not f:
-            continue
-        key = (f["raw_step"], f["latent_step"], f["decoder"])
-        if key in seen:
-            continue
-        seen.add(key)
-        shape = r["config"]["planner"]["model"]
-        lines.append(
-            f"| H {shape['hidden']}, {shape['dual_blocks']}+{shape['single_blocks']} blocks, "
-            f"{r['planner'].get('condition_tokens', '?')} condition tokens | {f['raw_step'] / 1e6:.2f} | "
-            f"{f['latent_step'] / 1e6:.2f} | {f['decoder'] / 1e6:.2f} | {f['latent_step_with_decoder'] / 1e6:.2f} | "
-            f"{100 * f['reduction']:.1f}% |"
-        )
+    lines += _flops_table(runs.values())
     raw, blind = by_exp.get(BASELINE), by_exp.get(CONTROL)
     if raw and blind:
         gap = 100 * (np.mean([r["pdms"]["pdms"] for r in raw]) - np.mean([r["pdms"]["pdms"] for r in blind]))

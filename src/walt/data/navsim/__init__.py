@@ -1,17 +1,9 @@
 """NAVSIM / OpenScene log I/O and scene cutting (navsim's conventions, restated)."""
 
 from walt.data.navsim.errors import LogFormatError
+from walt.data.navsim.parse import LogArrays, parse_frames
 from walt.data.navsim.pickle_io import RestrictedUnpickler, read_log, write_log
-from walt.data.navsim.scene import (
-    CutLog,
-    LogArrays,
-    LogReport,
-    ReadPolicy,
-    Scene,
-    cut_log,
-    parse_frames,
-    scenes_from_log,
-)
+from walt.data.navsim.scene import CutLog, LogReport, ReadPolicy, Scene, cut_log, scenes_from_log
 
 __all__ = [
     "CutLog",

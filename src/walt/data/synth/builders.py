@@ -233,59 +233,16 @@ def junction(
             TrafficLight(light_ids[-1], [], SignalPlan(cycle, offset + k * (green + yellow + clearance), green, yellow))
         )
     connectors, connector_rbs = {}, {}
-    for a, arm in enumerate(arms):
-        app = approach[a]
-        first_through = int(arm.left_lane)
-        through = app[first_through : first_through + arm.n_through]
-        left_src = [app[0]] if arm.left_lane else [through[0]]
-        right_src = [app[-1]] if arm.right_lane else [through[-1]]
+    for a in range(len(arms)):
         for b in range(len(arms)):
             if b == a:
                 continue
-            kind = movement(arms, a, b)
-            out = exits[b]
-            if kind == "straight":  # through lanes line up with the exits beyond the opposite left-turn bay
-                shift = int(arm.left_lane)
-                if len(through) > len(out) - shift:
-                    raise ValueError(
-                        f"junction arm {a} has {len(through)} through lane(s) but arm {b} only {len(out) - shift} "
-                        "exit lane(s) in line with them"
-                    )
-                pairs = list(zip(through, out[shift:], strict=False))
-            elif kind == "left":
-                pairs = [(left_src[0], out[0])]
-            else:
-                pairs = [(right_src[0], out[-1])]
+            kind, pairs = _lane_pairs(arms, a, b, approach, exits)
             rb_id = ids()
-            conn_ids = []
-            for src, dst in pairs:
-                a_in, b_out = lanes[src], lanes[dst]
-                h0 = a_in.centerline.at(a_in.centerline.length)[2]
-                h1 = b_out.centerline.at(0.0)[2]
-
-                def join(p, q, h0=h0, h1=h1):  # a curve from the end of one lane edge to the start of the next
-                    return bezier(np.array([*p, h0]), np.array([*q, h1])).points
-
-                center = Polyline(join(a_in.centerline.points[-1], b_out.centerline.points[0]))
-                conn = Lane(
-                    ids(),
-                    rb_id,
-                    center,
-                    join(a_in.left_boundary[-1], b_out.left_boundary[0]),
-                    join(a_in.right_boundary[-1], b_out.right_boundary[0]),
-                    width,
-                    speed,
-                    connector=True,
-                    light=light_ids[a],
-                    turn=kind,
-                )
-                conn.predecessors.append(src)
-                conn.successors.append(dst)
-                lanes[src].successors.append(conn.id)
-                lanes[dst].predecessors.append(conn.id)
-                parts.lanes.append(conn)
-                parts.lights[a].connectors.append(conn.id)
-                conn_ids.append(conn.id)
+            conn_ids = [
+                _connect(ids, parts, lanes, src, dst, rb_id, width, speed, light_ids[a], kind) for src, dst in pairs
+            ]
+            parts.lights[a].connectors.extend(conn_ids)
             connectors[(a, b)] = conn_ids
             connector_rbs[(a, b)] = rb_id
     inter_id = ids()
@@ -300,6 +257,55 @@ def junction(
     inter = hull.convex_hull.buffer(1.0, join_style="mitre")  # covers the kerb corners a turning footprint sweeps
     parts.intersections.append(Intersection(inter_id, np.asarray(inter.exterior.coords)))
     return Junction(parts, arms, approach, exits, app_rbs, exit_rbs, connectors, connector_rbs, light_ids, mouth)
+
+
+def _lane_pairs(arms: list[Arm], a: int, b: int, approach, exits) -> tuple[str, list[tuple[int, int]]]:
+    """The movement from arm ``a`` to arm ``b`` and the (approach lane, exit lane) pairs it connects."""
+    arm, app, out = arms[a], approach[a], exits[b]
+    first_through = int(arm.left_lane)
+    through = app[first_through : first_through + arm.n_through]
+    kind = movement(arms, a, b)
+    if kind == "straight":  # through lanes line up with the exits beyond the opposite left-turn bay
+        shift = int(arm.left_lane)
+        if len(through) > len(out) - shift:
+            raise ValueError(
+                f"junction arm {a} has {len(through)} through lane(s) but arm {b} only {len(out) - shift} "
+                "exit lane(s) in line with them"
+            )
+        return kind, list(zip(through, out[shift:], strict=False))
+    if kind == "left":
+        return kind, [(app[0] if arm.left_lane else through[0], out[0])]
+    return kind, [(app[-1] if arm.right_lane else through[-1], out[-1])]
+
+
+def _connect(ids: Ids, parts: MapParts, lanes: dict, src: int, dst: int, rb_id: int, width, speed, light, kind) -> int:
+    """Add the lane connector from the end of lane ``src`` to the start of lane ``dst``; its id."""
+    a_in, b_out = lanes[src], lanes[dst]
+    h0 = a_in.centerline.at(a_in.centerline.length)[2]
+    h1 = b_out.centerline.at(0.0)[2]
+
+    def join(p, q):  # a curve from the end of one lane edge to the start of the next
+        return bezier(np.array([*p, h0]), np.array([*q, h1])).points
+
+    center = Polyline(join(a_in.centerline.points[-1], b_out.centerline.points[0]))
+    conn = Lane(
+        ids(),
+        rb_id,
+        center,
+        join(a_in.left_boundary[-1], b_out.left_boundary[0]),
+        join(a_in.right_boundary[-1], b_out.right_boundary[0]),
+        width,
+        speed,
+        connector=True,
+        light=light,
+        turn=kind,
+    )
+    conn.predecessors.append(src)
+    conn.successors.append(dst)
+    lanes[src].successors.append(conn.id)
+    lanes[dst].predecessors.append(conn.id)
+    parts.lanes.append(conn)
+    return conn.id
 
 
 def lanes_poly(lane: Lane) -> Polygon:
