@@ -50,7 +50,7 @@ def test_stage_data_from_another_folder(tmp_path, openscene_root):
 
 def test_bad_input_fails_with_a_clear_message(tmp_path, openscene_root):
     out = _run(["stage=nope"], tmp_path)
-    assert out.returncode != 0 and "unknown stage 'nope'; known stages: all, data, " in out.stderr
+    assert out.returncode != 0 and "unknown stage 'nope'; known stages: all, world, data, world_model, " in out.stderr
     out = _run(["stage=data", "data=navsim", f"paths.openscene={tmp_path}/missing"], tmp_path)
     assert out.returncode != 0 and "log directory" in out.stderr and "does not exist" in out.stderr
 

@@ -13,6 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from walt import __version__
 from walt._conf import config_dir
+from walt.eval.score import TABLE_COLUMNS
 from walt.stages import StageContext, StageStore, stage_plan
 from walt.stages.preflight import check
 from walt.utils.io import atomic_write_json
@@ -46,19 +47,16 @@ def _headline(cfg: DictConfig, results: dict, output_dir: Path) -> None:
     """Where everything is, and the scores, at the end of a run."""
     lines = [f"walt run finished: {output_dir}", f"  results      {output_dir / 'results.json'}"]
     if "planner" in results["stage_hashes"]:
-        lines.append(
-            f"  checkpoints  {Path(cfg.paths.store) / 'planner' / results['stage_hashes']['planner'] / 'checkpoints'}"
-        )
+        planner = StageStore(cfg.paths.store).existing("planner", results["stage_hashes"]["planner"])
+        lines.append(f"  checkpoints  {planner.checkpoint.parent}")
     lines.append(f"  tensorboard  tensorboard --logdir {cfg.paths.log_dir}")
     if "pdms" in results or "epdms" in results:
         lines.append(f"  scores table {output_dir / 'eval' / 'table.md'}")
         parts = []
         if results.get("pdms"):
             p = results["pdms"]
-            parts.append(
-                f"PDMS {100 * p['pdms']:.1f} (NC {100 * p['nc']:.1f}, DAC {100 * p['dac']:.1f}, "
-                f"EP {100 * p['ep']:.1f}, TTC {100 * p['ttc']:.1f}, C {100 * p['c']:.1f})"
-            )
+            subs = ", ".join(f"{c.upper()} {100 * p[c]:.1f}" for c in TABLE_COLUMNS["v1"][:-1])
+            parts.append(f"PDMS {100 * p['pdms']:.1f} ({subs})")
         if results.get("epdms"):
             parts.append(f"EPDMS {100 * results['epdms']['epdms']:.1f}")
         ev = results["eval"]

@@ -25,9 +25,9 @@ def group_tokens(hidden: torch.Tensor, groups: int) -> torch.Tensor:
 
 
 class REPAProjector(nn.Module):
-    """REPA's three-layer SiLU MLP, applied per group."""
+    """REPA's three-layer SiLU MLP, applied per group (REPA uses hidden = 2048; walt's width is planner.repa.hidden)."""
 
-    def __init__(self, in_channels: int, out_channels: int, hidden: int = 2048):
+    def __init__(self, in_channels: int, out_channels: int, hidden: int):
         super().__init__()
         self.mlp = nn.Sequential(
             nn.Linear(in_channels, hidden),
