@@ -12,7 +12,6 @@ experiments/results/stage1.md.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
@@ -23,7 +22,7 @@ from walt._conf import config_dir
 from walt.models.alignment import retrieval_accuracy
 from walt.models.tokenizer import load_tokenizer
 from walt.stages.tokenizer import tokenizer_entry
-from walt.tasks.tokenizer import TokenizerPretraining, trajectory_errors
+from walt.tasks.tokenizer import TokenizerTask, trajectory_errors
 from walt.utils.machine import describe
 
 
@@ -40,8 +39,8 @@ def main() -> None:
         if not entry.is_complete():
             print(f"{experiment}: no trained tokenizer at {entry.path}; skipped")
             continue
-        metrics = json.loads((entry.path / "metrics.json").read_text())
-        tok = load_tokenizer(entry.path / "tokenizer.pt")
+        metrics = entry.metrics()
+        tok = load_tokenizer(entry.export)
         dm = instantiate(cfg.data, **({} if experiment == "walt" else {"token_store": None, "token_store_hash": None}))
         dm.setup()
         val = dm.datasets["val"]
@@ -56,12 +55,11 @@ def main() -> None:
             f"{metrics['train_seconds']:.0f} | {metrics['samples_per_second']:,.0f} |"
         )
         if experiment == "walt":
-            task = TokenizerPretraining.load_from_checkpoint(
-                entry.path / "checkpoints" / "last.ckpt", map_location="cpu"
-            )
+            task = TokenizerTask.load_from_checkpoint(entry.checkpoint, map_location="cpu")
+            align = task.objective.alignment
             with torch.no_grad():
-                u = task.alignment.student(task.tokenizer.encode(batch["trajectory"])[0])
-                h = task.alignment.teacher(batch["wm_tokens"])
+                u = align.student(task.tokenizer.encode(batch["trajectory"])[0])
+                h = align.teacher(batch["wm_tokens"])
             acc = retrieval_accuracy(u, h, batch["log_idx"])
             chance = 1.0 / len(val)
             retrieval.append(

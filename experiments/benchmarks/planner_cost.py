@@ -26,7 +26,7 @@ import torch
 
 from walt.analysis.flops import head_flops
 from walt.models.tokenizer import TokenizerConfig
-from walt.tasks.planner import LatentPlanner
+from walt.tasks.planner import PlannerTask
 from walt.utils.machine import describe
 
 DEFAULT = {"hidden": 128, "heads": 4, "dual_blocks": 2, "single_blocks": 2, "cond_pool": (4, 4)}
@@ -70,21 +70,30 @@ def batch_of(n: int) -> dict:
     }
 
 
-def make(target: str) -> LatentPlanner:
+def make(target: str) -> PlannerTask:
+    """The default preset's planner, built from the shipped config as the stage builds it."""
+    from hydra import compose, initialize_config_dir
+
+    from walt._conf import config_dir
+    from walt.stages.planner import build_planner
+
+    experiment = {"raw": "raw", "latent": "ae"}[target]
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        cfg = compose("train", overrides=[f"experiment={experiment}"])
     torch.manual_seed(0)
-    model = dict(DEFAULT, cond_channels=128, cond_grid=(8, 8))
-    task = LatentPlanner(target, model, asdict(TokenizerConfig()) if target == "latent" else None)
+    tok = asdict(TokenizerConfig(**{k: v for k, v in cfg.tokenizer.model.items() if k != "_target_"}))
+    task = build_planner(cfg, 128, (8, 8), tok if target == "latent" else None)
     task.target.fit(batch_of(512)["trajectory"])
     return task
 
 
-def time_train(task: LatentPlanner, batch: dict, steps: int) -> float:
+def time_train(task: PlannerTask, batch: dict, steps: int) -> float:
     opt = torch.optim.AdamW([p for p in task.parameters() if p.requires_grad], lr=1e-4)
     task.train()
     times = []
     for i in range(steps + 3):
         t0 = time.perf_counter()
-        loss = task.flow_terms(batch, i)["flow"]
+        loss = task.objective(task.net, task.target, batch, i).total
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -92,7 +101,7 @@ def time_train(task: LatentPlanner, batch: dict, steps: int) -> float:
     return statistics.median(times[3:])
 
 
-def time_plan(task: LatentPlanner, batch: dict, repeats: int = 5) -> float:
+def time_plan(task: PlannerTask, batch: dict, repeats: int = 5) -> float:
     task.eval()
     task.plan(batch)
     times = []
