@@ -96,42 +96,70 @@ def _is_behind(angle: float) -> bool:
     return bool(angle > np.deg2rad(BEHIND_DEG))
 
 
-def _objects(scene: ScoringScene, step: int, keep: np.ndarray) -> np.ndarray:
-    """Indices of the objects present at ``step`` (and in ``keep``)."""
-    polys = scene.object_polygons[step]
-    return np.flatnonzero(keep & np.array([p is not None for p in polys], dtype=bool))
+def _object_discs(scene: ScoringScene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per step and object (T, N): present, the centre of its box corners and the radius that holds them.
+
+    Two polygons can only touch when their centres are at most the sum of their radii apart, so the
+    exact shapely predicates run only on the pairs this bound lets through (it never drops a pair).
+    """
+    polys = scene.object_polygons
+    present = polys != None  # noqa: E711 (elementwise on an object array)
+    centre = np.full((*polys.shape, 2), np.nan)
+    radius = np.zeros(polys.shape)
+    if present.any():
+        corners = shapely.get_coordinates(polys[present]).reshape(-1, 5, 2)[:, :4]
+        centre[present] = corners.mean(1)
+        radius[present] = np.linalg.norm(corners - centre[present][:, None], axis=-1).max(-1)
+    return present, centre, radius
+
+
+def _near(ego_centre: np.ndarray, ego_radius: float, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(..., N) bool: the discs (margin 1e-6 m) overlap; ego_centre (..., 2), centre and radius (..., N[, 2])."""
+    with np.errstate(invalid="ignore"):
+        gap = np.linalg.norm(ego_centre[..., None, :] - centre, axis=-1)
+        return gap <= ego_radius + radius + 1e-6
+
+
+def _ego_radius(area: EgoArea) -> float:
+    c = area.corners
+    return float(np.linalg.norm(c[..., :4, :] - c[..., 4:, :], axis=-1).max()) if c.size else 0.0
 
 
 def no_at_fault_collisions(scene: ScoringScene, states: np.ndarray, area: EgoArea, keep: np.ndarray) -> np.ndarray:
-    """NC per proposal in {0, 0.5, 1}; ``keep`` (N,) masks the objects the traffic policy keeps."""
+    """NC per proposal in {0, 0.5, 1}; ``keep`` (N,) masks the objects the traffic policy keeps.
+
+    navsim judges each object once per proposal, at the first step the ego polygon intersects it: an
+    at-fault collision costs 0 (an agent) or 0.5 (a static object), none with a stopped ego, a
+    rear-ending object, or (for a moving agent) unless the ego's front edge touches it or the ego is
+    over several lanes or off the drivable area. All (proposal, step, object) intersections are
+    tested in one vectorised call; only the first hits are judged.
+    """
     p_count, steps = states.shape[:2]
     out = np.ones(p_count)
+    present, centre, radius = _object_discs(scene)
+    present, centre, radius = present[:steps] & keep, centre[:steps], radius[:steps]
+    near = present[None] & _near(area.corners[..., 4, :], _ego_radius(area), centre[None], radius[None])
+    p_idx, t_idx, n_idx = np.nonzero(near)
+    hits = np.zeros(near.shape, dtype=bool)
+    hits[p_idx, t_idx, n_idx] = shapely.intersects(area.polygons[p_idx, t_idx], scene.object_polygons[t_idx, n_idx])
     speed = np.hypot(states[..., VX], states[..., VY])
-    for p in range(p_count):
-        ignore = np.zeros(len(scene.object_tokens), dtype=bool)
-        for t in range(steps):
-            idx = _objects(scene, t, keep & ~ignore)
-            if len(idx) == 0:
-                continue
-            ego = area.polygons[p, t]
-            hits = idx[shapely.intersects(ego, scene.object_polygons[t, idx])]
-            for n in hits:
-                ignore[n] = True  # each object is judged once per proposal
-                if speed[p, t] <= STOPPED_EGO_SPEED:
-                    continue  # stopped ego: not at fault
-                if scene.object_stopped[n]:
-                    at_fault = True
-                else:
-                    angle = _angle(states[p, t, [X, Y]], states[p, t, HEADING], scene.object_polygons[t, n])
-                    if _is_behind(angle):
-                        at_fault = False  # rear-ended
-                    else:
-                        front = shapely.LineString(area.corners[p, t, [0, 3]])  # FL -> FR
-                        at_fault = bool(shapely.intersects(front, scene.object_polygons[t, n])) or bool(
-                            area.multiple_lanes_or_non_drivable[p, t]
-                        )
-                if at_fault:
-                    out[p] = min(out[p], 0.0 if scene.object_is_agent[n] else 0.5)
+    for p, n in zip(*np.nonzero(hits.any(1)), strict=True):
+        t = int(np.argmax(hits[p, :, n]))  # the first step: the object is ignored afterwards
+        if speed[p, t] <= STOPPED_EGO_SPEED:
+            continue  # stopped ego: not at fault
+        if scene.object_stopped[n]:
+            at_fault = True
+        else:
+            angle = _angle(states[p, t, [X, Y]], states[p, t, HEADING], scene.object_polygons[t, n])
+            if _is_behind(angle):
+                at_fault = False  # rear-ended
+            else:
+                front = shapely.LineString(area.corners[p, t, [0, 3]])  # FL -> FR
+                at_fault = bool(shapely.intersects(front, scene.object_polygons[t, n])) or bool(
+                    area.multiple_lanes_or_non_drivable[p, t]
+                )
+        if at_fault:
+            out[p] = min(out[p], 0.0 if scene.object_is_agent[n] else 0.5)
     return out
 
 
@@ -184,38 +212,50 @@ def raw_progress(scene: ScoringScene, area: EgoArea) -> np.ndarray:
 
 
 def time_to_collision(scene: ScoringScene, states: np.ndarray, area: EgoArea, keep: np.ndarray, version: str):
-    """TTC per proposal in {0, 1}: projections 0, 0.3, 0.6, 0.9 s ahead at the current speed and heading."""
+    """TTC per proposal in {0, 1}: projections 0, 0.3, 0.6, 0.9 s ahead at the current speed and heading.
+
+    As navsim: for each step t up to the version's horizon at which the ego moves, and each offset k,
+    the ego polygon shifted by speed * k * 0.1 s along its heading is tested against the objects of
+    step t + k; a hit object ahead (or, over several lanes, off the drivable area or in an
+    intersection, anywhere but behind) makes TTC 0, any other hit object is ignored from then on.
+    The shifted polygons and their intersections are computed for all (proposal, t, k) at once; the
+    hits are then visited in navsim's order (t, then k, then object).
+    """
     p_count = states.shape[0]
     out = np.ones(p_count)
+    obs_steps = scene.object_polygons.shape[0]
     speed = np.hypot(states[..., VX], states[..., VY])
-    last = TTC_LAST_STEP[version]
-    for p in range(p_count):
-        ignore = np.zeros(len(scene.object_tokens), dtype=bool)
-        for t in range(last + 1):
-            if out[p] == 0.0:
-                break
-            if speed[p, t] < STOPPED_SPEED:
+    steps = np.arange(min(TTC_LAST_STEP[version] + 1, states.shape[1]))
+    offsets = np.array(TTC_OFFSETS)
+    later = steps[:, None] + offsets[None]  # (T, K) the object step of each projection
+    valid = (later < obs_steps)[None] & (speed[:, steps] >= STOPPED_SPEED)[..., None]  # (P, T, K)
+    heading = states[:, steps, HEADING]
+    direction = np.stack([np.cos(heading), np.sin(heading)], -1)  # (P, T, 2)
+    shift = (speed[:, steps, None] * offsets[None, None] * 0.1)[..., None] * direction[:, :, None]  # (P, T, K, 2)
+    present, centre, radius = _object_discs(scene)
+    obj_t = np.minimum(later, obs_steps - 1)
+    ego_centre = area.corners[:, steps, 4][:, :, None] + shift  # (P, T, K, 2)
+    near = _near(ego_centre, _ego_radius(area), centre[obj_t][None], radius[obj_t][None])  # (P, T, K, N)
+    near &= valid[..., None] & (present[obj_t] & keep)[None]
+    p_idx, t_idx, k_idx, n_idx = np.nonzero(near)
+    ring = area.corners[p_idx, steps[t_idx], :4] + shift[p_idx, t_idx, k_idx][:, None]  # (H, 4, 2)
+    shifted = shapely.polygons(np.concatenate([ring, ring[:, :1]], axis=1))
+    hit = shapely.intersects(shifted, scene.object_polygons[obj_t[t_idx, k_idx], n_idx])
+    p_idx, t_idx, k_idx, n_idx = p_idx[hit], t_idx[hit], k_idx[hit], n_idx[hit]
+    lenient = area.multiple_lanes_or_non_drivable | area.rear_axle_in_intersection
+    for p in np.unique(p_idx):
+        ignore: set[int] = set()
+        mine = np.flatnonzero(p_idx == p)  # np.nonzero's order: t, then k, then object
+        for j in mine:
+            t, n = int(steps[t_idx[j]]), int(n_idx[j])
+            if n in ignore:
                 continue
-            heading = states[p, t, HEADING]
-            direction = np.array([np.cos(heading), np.sin(heading)])
-            lenient = area.multiple_lanes_or_non_drivable[p, t] or area.rear_axle_in_intersection[p, t]
-            for k in TTC_OFFSETS:
-                if t + k >= scene.object_polygons.shape[0]:
-                    break
-                idx = _objects(scene, t + k, keep & ~ignore)
-                if len(idx) == 0:
-                    continue
-                shift = speed[p, t] * k * 0.1 * direction
-                ego = shapely.transform(area.polygons[p, t], lambda c, s=shift: c + s)
-                hits = idx[shapely.intersects(ego, scene.object_polygons[t + k, idx])]
-                for n in hits:
-                    angle = _angle(states[p, t, [X, Y]], heading, scene.object_polygons[t + k, n])
-                    if _is_ahead(angle) or (lenient and not _is_behind(angle)):
-                        out[p] = 0.0
-                        break
-                    ignore[n] = True
-                if out[p] == 0.0:
-                    break
+            polygon = scene.object_polygons[t + TTC_OFFSETS[k_idx[j]], n]
+            angle = _angle(states[p, t, [X, Y]], states[p, t, HEADING], polygon)
+            if _is_ahead(angle) or (lenient[p, t] and not _is_behind(angle)):
+                out[p] = 0.0
+                break
+            ignore.add(n)
     return out
 
 

@@ -141,6 +141,22 @@ def idm_proposal(scene: ScoringScene, path: np.ndarray, obstacles, target_speed:
     return path_poses(path, np.array(out))
 
 
+def proposals(
+    scene: ScoringScene, speed_limit: float | None = None, idm: IDMConfig = IDMConfig()
+) -> tuple[ScoringScene, np.ndarray, float]:
+    """PDM-Closed's view of the scene (constant-velocity forecasts, lights held), its 15 IDM proposals
+    (15, 41, 3) (the centerline and its parallels x the speed fractions) and the speed limit used."""
+    seen = forecast_scene(scene)
+    limit = speed_limit if speed_limit and speed_limit > 0 else FALLBACK_SPEED_LIMIT
+    out = []
+    for offset in OFFSETS:
+        path = offset_path(scene.centerline_poses, offset)
+        obstacles = path_obstacles(seen, path)
+        for fraction in SPEED_FRACTIONS:
+            out.append(idm_proposal(seen, path, obstacles, fraction * limit, idm))
+    return seen, np.stack(out), limit
+
+
 def pdm_closed(scene: ScoringScene, speed_limit: float | None = None, idm: IDMConfig = IDMConfig()) -> dict:
     """The best proposal: ``poses`` (41, 3) its global rear-axle IDM poses, its index and scores.
 
@@ -148,15 +164,7 @@ def pdm_closed(scene: ScoringScene, speed_limit: float | None = None, idm: IDMCo
     chosen proposal's own IDM poses (``PDMGenerator.generate_trajectory``), not its tracked states:
     the scorer tracks it again like any plan.
     """
-    seen = forecast_scene(scene)
-    limit = speed_limit if speed_limit and speed_limit > 0 else FALLBACK_SPEED_LIMIT
-    proposals = []
-    for offset in OFFSETS:
-        path = offset_path(scene.centerline_poses, offset)
-        obstacles = path_obstacles(seen, path)
-        for fraction in SPEED_FRACTIONS:
-            proposals.append(idm_proposal(seen, path, obstacles, fraction * limit, idm))
-    refs = np.stack(proposals)
+    seen, refs, limit = proposals(scene, speed_limit, idm)
     states = simulate(np.broadcast_to(scene.ego_state, (len(refs), 7)), refs)
     area = m.ego_area(seen, states)
     keep = np.ones(len(seen.object_tokens), dtype=bool)

@@ -1,0 +1,110 @@
+"""The PDM sub-metrics with navsim's loops, one proposal, step and object at a time: the oracle the
+vectorised ``walt.eval.metrics`` is tested against (they must agree exactly). Test code only."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from walt.eval.metrics import (
+    LK_DEVIATION,
+    LK_STEPS,
+    STOPPED_EGO_SPEED,
+    STOPPED_SPEED,
+    TTC_LAST_STEP,
+    TTC_OFFSETS,
+    _angle,
+    _is_ahead,
+    _is_behind,
+)
+from walt.eval.simulate import HEADING, VX, VY, X, Y
+
+
+def _objects(scene, step: int, keep: np.ndarray) -> np.ndarray:
+    polys = scene.object_polygons[step]
+    return np.flatnonzero(keep & np.array([p is not None for p in polys], dtype=bool))
+
+
+def no_at_fault_collisions(scene, states: np.ndarray, area, keep: np.ndarray) -> np.ndarray:
+    """NC per proposal in {0, 0.5, 1}; ``keep`` (N,) masks the objects the traffic policy keeps."""
+    p_count, steps = states.shape[:2]
+    out = np.ones(p_count)
+    speed = np.hypot(states[..., VX], states[..., VY])
+    for p in range(p_count):
+        ignore = np.zeros(len(scene.object_tokens), dtype=bool)
+        for t in range(steps):
+            idx = _objects(scene, t, keep & ~ignore)
+            if len(idx) == 0:
+                continue
+            ego = area.polygons[p, t]
+            hits = idx[shapely.intersects(ego, scene.object_polygons[t, idx])]
+            for n in hits:
+                ignore[n] = True  # each object is judged once per proposal
+                if speed[p, t] <= STOPPED_EGO_SPEED:
+                    continue  # stopped ego: not at fault
+                if scene.object_stopped[n]:
+                    at_fault = True
+                else:
+                    angle = _angle(states[p, t, [X, Y]], states[p, t, HEADING], scene.object_polygons[t, n])
+                    if _is_behind(angle):
+                        at_fault = False  # rear-ended
+                    else:
+                        front = shapely.LineString(area.corners[p, t, [0, 3]])  # FL -> FR
+                        at_fault = bool(shapely.intersects(front, scene.object_polygons[t, n])) or bool(
+                            area.multiple_lanes_or_non_drivable[p, t]
+                        )
+                if at_fault:
+                    out[p] = min(out[p], 0.0 if scene.object_is_agent[n] else 0.5)
+    return out
+
+
+def time_to_collision(scene, states: np.ndarray, area, keep: np.ndarray, version: str):
+    """TTC per proposal in {0, 1}: projections 0, 0.3, 0.6, 0.9 s ahead at the current speed and heading."""
+    p_count = states.shape[0]
+    out = np.ones(p_count)
+    speed = np.hypot(states[..., VX], states[..., VY])
+    last = TTC_LAST_STEP[version]
+    for p in range(p_count):
+        ignore = np.zeros(len(scene.object_tokens), dtype=bool)
+        for t in range(last + 1):
+            if out[p] == 0.0:
+                break
+            if speed[p, t] < STOPPED_SPEED:
+                continue
+            heading = states[p, t, HEADING]
+            direction = np.array([np.cos(heading), np.sin(heading)])
+            lenient = area.multiple_lanes_or_non_drivable[p, t] or area.rear_axle_in_intersection[p, t]
+            for k in TTC_OFFSETS:
+                if t + k >= scene.object_polygons.shape[0]:
+                    break
+                idx = _objects(scene, t + k, keep & ~ignore)
+                if len(idx) == 0:
+                    continue
+                shift = speed[p, t] * k * 0.1 * direction
+                ego = shapely.transform(area.polygons[p, t], lambda c, s=shift: c + s)
+                hits = idx[shapely.intersects(ego, scene.object_polygons[t + k, idx])]
+                for n in hits:
+                    angle = _angle(states[p, t, [X, Y]], heading, scene.object_polygons[t + k, n])
+                    if _is_ahead(angle) or (lenient and not _is_behind(angle)):
+                        out[p] = 0.0
+                        break
+                    ignore[n] = True
+                if out[p] == 0.0:
+                    break
+    return out
+
+
+def lane_keeping(scene, area) -> np.ndarray:
+    centre = area.corners[..., 4, :]
+    dev = shapely.distance(scene.centerline, shapely.points(centre))  # (P, 41)
+    out = np.ones(len(dev))
+    for p in range(len(dev)):
+        run = 0
+        for t in range(dev.shape[1]):
+            if area.centre_in_intersection[p, t]:
+                continue  # neither counts nor resets
+            run = run + 1 if dev[p, t] > LK_DEVIATION else 0
+            if run >= LK_STEPS:
+                out[p] = 0.0
+                break
+    return out

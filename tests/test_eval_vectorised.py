@@ -1,0 +1,75 @@
+"""The vectorised sub-metrics equal navsim's loops (``oracles/pdm_loops.py``) on the tiny world's scenes:
+the agent-like plans of every val and test scene in v1 and v2, and PDM-Closed's 15 proposals in its
+forecast view of the scene. (Against navsim's own code: ``test_pdm_exactness.py``.)"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from walt.eval import metrics as m
+from walt.eval.reference import proposals
+from walt.eval.score import _kept_objects
+from walt.eval.simulate import simulate, simulate_plans
+from walt.eval.split import _read_scene, metric_cache_paths
+
+from oracles import pdm_loops as oracle
+
+
+@pytest.fixture(scope="module")
+def scenes(pipeline) -> list:
+    _, record = pipeline
+    world = Path(record["stages"]["world"]["path"])
+    paths = {
+        **metric_cache_paths(world / "metric_cache" / "val"),
+        **metric_cache_paths(world / "metric_cache" / "test"),
+    }
+    return [_read_scene(p) for p in paths.values()]
+
+
+def _plans(scene, n: int = 6) -> np.ndarray:
+    """The human's plan and seeded perturbations of it (faster, slower, swerving), (n, 8, 3) relative poses."""
+    rng = np.random.default_rng(abs(hash(scene.token)) % 2**32)
+    human = scene.human_trajectory
+    out = [human]
+    for _ in range(n - 1):
+        scale = rng.uniform(0.3, 1.8)
+        lateral = rng.normal(0, 1.5) * np.linspace(0, 1, 8) ** 2
+        plan = human * np.array([scale, 1.0, 1.0])
+        plan[:, 1] += lateral
+        out.append(plan)
+    return np.stack(out)
+
+
+def _compare(scene, states, keep, version):
+    area = m.ego_area(scene, states)
+    np.testing.assert_array_equal(
+        m.no_at_fault_collisions(scene, states, area, keep), oracle.no_at_fault_collisions(scene, states, area, keep)
+    )
+    np.testing.assert_array_equal(
+        m.time_to_collision(scene, states, area, keep, version),
+        oracle.time_to_collision(scene, states, area, keep, version),
+    )
+    np.testing.assert_array_equal(m.lane_keeping(scene, area), oracle.lane_keeping(scene, area))
+
+
+def test_vectorised_metrics_equal_the_loops_on_the_tiny_world(scenes):
+    hit = 0
+    for scene in scenes:
+        for version in ("v1", "v2"):
+            seen = scene.for_version(version)
+            plans = _plans(seen)
+            states = simulate_plans(np.broadcast_to(seen.ego_state, (len(plans), 7)), plans)
+            keep = _kept_objects(seen, version)
+            _compare(seen, states, keep, version)
+            hit += int((oracle.no_at_fault_collisions(seen, states, m.ego_area(seen, states), keep) < 1).sum())
+    assert hit > 0  # the perturbed plans do collide somewhere, so NC's judging is exercised
+
+
+def test_vectorised_metrics_equal_the_loops_on_pdm_closed_proposals(scenes):
+    for scene in scenes[::3]:
+        seen, refs, _ = proposals(scene)
+        states = simulate(np.broadcast_to(scene.ego_state, (len(refs), 7)), refs)
+        _compare(seen, states, np.ones(len(seen.object_tokens), dtype=bool), "v1")
