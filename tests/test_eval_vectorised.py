@@ -9,13 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from oracles import pdm_loops as oracle
 from walt.eval import metrics as m
 from walt.eval.reference import proposals
 from walt.eval.score import _kept_objects
 from walt.eval.simulate import simulate, simulate_plans
 from walt.eval.split import _read_scene, metric_cache_paths
-
-from oracles import pdm_loops as oracle
 
 
 @pytest.fixture(scope="module")
