@@ -32,7 +32,8 @@ def _contains(polygons: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(K, ...) bool: point (..., 2) strictly inside polygon k."""
     if len(polygons) == 0:
         return np.zeros((0, *points.shape[:-1]), dtype=bool)
-    return np.stack([shapely.contains_xy(p, points[..., 0], points[..., 1]) for p in polygons])
+    grid = np.asarray(polygons).reshape(-1, *([1] * (points.ndim - 1)))  # one call for every polygon and point
+    return shapely.contains_xy(grid, points[None, ..., 0], points[None, ..., 1])
 
 
 @dataclass
@@ -96,23 +97,6 @@ def _is_behind(angle: float) -> bool:
     return bool(angle > np.deg2rad(BEHIND_DEG))
 
 
-def _object_discs(scene: ScoringScene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per step and object (T, N): present, the centre of its box corners and the radius that holds them.
-
-    Two polygons can only touch when their centres are at most the sum of their radii apart, so the
-    exact shapely predicates run only on the pairs this bound lets through (it never drops a pair).
-    """
-    polys = scene.object_polygons
-    present = polys != None  # noqa: E711 (elementwise on an object array)
-    centre = np.full((*polys.shape, 2), np.nan)
-    radius = np.zeros(polys.shape)
-    if present.any():
-        corners = shapely.get_coordinates(polys[present]).reshape(-1, 5, 2)[:, :4]
-        centre[present] = corners.mean(1)
-        radius[present] = np.linalg.norm(corners - centre[present][:, None], axis=-1).max(-1)
-    return present, centre, radius
-
-
 def _near(ego_centre: np.ndarray, ego_radius: float, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """(..., N) bool: the discs (margin 1e-6 m) overlap; ego_centre (..., 2), centre and radius (..., N[, 2])."""
     with np.errstate(invalid="ignore"):
@@ -136,7 +120,7 @@ def no_at_fault_collisions(scene: ScoringScene, states: np.ndarray, area: EgoAre
     """
     p_count, steps = states.shape[:2]
     out = np.ones(p_count)
-    present, centre, radius = _object_discs(scene)
+    present, centre, radius = scene.object_discs
     present, centre, radius = present[:steps] & keep, centre[:steps], radius[:steps]
     near = present[None] & _near(area.corners[..., 4, :], _ego_radius(area), centre[None], radius[None])
     p_idx, t_idx, n_idx = np.nonzero(near)
@@ -190,14 +174,15 @@ def traffic_light_compliance(scene: ScoringScene, area: EgoArea) -> np.ndarray:
 
 def lane_keeping(scene: ScoringScene, area: EgoArea) -> np.ndarray:
     centre = area.corners[..., 4, :]
-    dev = shapely.distance(scene.centerline, shapely.points(centre))  # (P, 41)
-    out = np.ones(len(dev))
-    for p in range(len(dev)):
+    # deviation > 0.5 m, as "not within 0.5 m" (GEOS answers that from the prepared line's index)
+    far = ~shapely.dwithin(scene.centerline, shapely.points(centre), LK_DEVIATION)  # (P, 41)
+    out = np.ones(len(far))
+    for p in range(len(far)):
         run = 0
-        for t in range(dev.shape[1]):
+        for t in range(far.shape[1]):
             if area.centre_in_intersection[p, t]:
                 continue  # neither counts nor resets
-            run = run + 1 if dev[p, t] > LK_DEVIATION else 0
+            run = run + 1 if far[p, t] else 0
             if run >= LK_STEPS:
                 out[p] = 0.0
                 break
@@ -232,7 +217,7 @@ def time_to_collision(scene: ScoringScene, states: np.ndarray, area: EgoArea, ke
     heading = states[:, steps, HEADING]
     direction = np.stack([np.cos(heading), np.sin(heading)], -1)  # (P, T, 2)
     shift = (speed[:, steps, None] * offsets[None, None] * 0.1)[..., None] * direction[:, :, None]  # (P, T, K, 2)
-    present, centre, radius = _object_discs(scene)
+    present, centre, radius = scene.object_discs
     obj_t = np.minimum(later, obs_steps - 1)
     ego_centre = area.corners[:, steps, 4][:, :, None] + shift  # (P, T, K, 2)
     near = _near(ego_centre, _ego_radius(area), centre[obj_t][None], radius[obj_t][None])  # (P, T, K, N)
@@ -266,6 +251,26 @@ def history_comfort(scene: ScoringScene, states: np.ndarray) -> np.ndarray:
         return np.ones(len(states))
     padded = np.concatenate([np.broadcast_to(past[None], (len(states), *past.shape)), states], axis=1)
     return comfort(padded, "v2").all(-1).astype(np.float64)
+
+
+def history_comfort_batch(scenes: list[ScoringScene], states: np.ndarray) -> np.ndarray:
+    """:func:`history_comfort` of ``states`` (S, P, T, 11) in each of S scenes, with one comfort call per
+    length of logged past (scenes whose past has the same length are padded and checked together)."""
+    out = np.ones(states.shape[:2])
+    groups: dict[int, list[tuple[int, np.ndarray]]] = {}
+    for i, scene in enumerate(scenes):
+        past = history_states(scene)
+        if past is not None:
+            groups.setdefault(len(past), []).append((i, past))
+    for members in groups.values():
+        idx = [i for i, _ in members]
+        past = np.stack([p for _, p in members])  # (G, H, 11)
+        padded = np.concatenate(
+            [np.broadcast_to(past[:, None], (len(idx), states.shape[1], *past.shape[1:])), states[idx]], 2
+        )
+        flat = padded.reshape(-1, *padded.shape[2:])
+        out[idx] = comfort(flat, "v2").all(-1).reshape(len(idx), states.shape[1]).astype(np.float64)
+    return out
 
 
 def history_states(scene: ScoringScene) -> np.ndarray | None:

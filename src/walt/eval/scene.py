@@ -28,7 +28,16 @@ class ScoringError(ValueError):
 
 
 def _polygons(rings: list) -> np.ndarray:
-    return np.array([shapely.Polygon(np.asarray(r, dtype=np.float64)[:, :2]) for r in rings], dtype=object)
+    """Map polygons, prepared (GEOS caches their index: the many point-in-polygon and intersection
+    tests of scoring run several times faster, with the same results)."""
+    out = np.array([shapely.Polygon(np.asarray(r, dtype=np.float64)[:, :2]) for r in rings], dtype=object)
+    shapely.prepare(out)
+    return out
+
+
+def _prepared(geometry):
+    shapely.prepare(geometry)
+    return geometry
 
 
 def box_corners(poses: np.ndarray, sizes: np.ndarray) -> np.ndarray:
@@ -90,6 +99,23 @@ class ScoringScene:
     @property
     def drivable(self) -> np.ndarray:
         return np.concatenate([self.layers["ROADBLOCK"], self.layers["INTERSECTION"], self.layers["CARPARK_AREA"]])
+
+    @cached_property
+    def object_discs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per step and object (T, N): present, the centre of its box corners and the radius that holds them.
+
+        Two polygons can only touch when their centres are at most the sum of their radii apart, so the
+        exact shapely predicates run only on the pairs this bound lets through (it never drops a pair).
+        """
+        polys = self.object_polygons
+        present = polys != None  # noqa: E711 (elementwise on an object array)
+        centre = np.full((*polys.shape, 2), np.nan)
+        radius = np.zeros(polys.shape)
+        if present.any():
+            corners = shapely.get_coordinates(polys[present]).reshape(-1, 5, 2)[:, :4]
+            centre[present] = corners.mean(1)
+            radius[present] = np.linalg.norm(corners - centre[present][:, None], axis=-1).max(-1)
+        return present, centre, radius
 
     def for_version(self, version: str) -> ScoringScene:
         """The scene as the given evaluator version observes it (``"v2"``: :attr:`v2_observed`)."""
@@ -182,7 +208,7 @@ class ScoringScene:
             layers=layers,
             lane_ids=lane_ids,
             on_route=np.isin(lane_ids, list(route)),
-            centerline=LineString(centerline[:, :2]),
+            centerline=_prepared(LineString(centerline[:, :2])),
             centerline_poses=centerline,
             object_tokens=np.asarray(obs["tokens"]).astype(str).reshape(n_obj),
             object_is_agent=is_agent,

@@ -45,8 +45,15 @@ def _kept_objects(scene: ScoringScene, version: str) -> np.ndarray:
     return keep
 
 
-def score_proposals(scene: ScoringScene, states: np.ndarray, version: str, history: bool = True) -> dict:
-    """Sub-metrics (P,) of P proposals (P, 41, 11) simulated in ``scene``; progress normalised over them."""
+def score_proposals(
+    scene: ScoringScene, states: np.ndarray, version: str, history: bool = True, comfort_checks: dict | None = None
+) -> dict:
+    """Sub-metrics (P,) of P proposals (P, 41, 11) simulated in ``scene``; progress normalised over them.
+
+    ``comfort_checks`` may carry the comfort sub-metrics already computed for these states (``"c"`` for
+    v1, ``"hc"`` for v2, each (P,)), as :func:`score_scenes` does for all scenes in one batch.
+    """
+    comfort_checks = comfort_checks or {}
     scene = scene.for_version(version)  # v2 observes the objects of t = 0 ... 4 s only, as navsim v2
     area = m.ego_area(scene, states)
     keep = _kept_objects(scene, version)
@@ -58,12 +65,15 @@ def score_proposals(scene: ScoringScene, states: np.ndarray, version: str, histo
         "progress": m.raw_progress(scene, area),
     }
     if version == "v1":
-        out["c"] = comfort(states, "v1").all(-1).astype(np.float64)
+        out["c"] = comfort_checks["c"] if "c" in comfort_checks else comfort(states, "v1").all(-1).astype(np.float64)
         multiplier = out["nc"] * out["dac"]
     else:
         out["tlc"] = m.traffic_light_compliance(scene, area)
         out["lk"] = m.lane_keeping(scene, area)
-        out["hc"] = m.history_comfort(scene, states) if history else np.ones(len(states))
+        if not history:
+            out["hc"] = np.ones(len(states))
+        else:
+            out["hc"] = comfort_checks["hc"] if "hc" in comfort_checks else m.history_comfort(scene, states)
         multiplier = out["nc"] * out["dac"] * out["ddc"] * out["tlc"]
     best = float(np.max(out["progress"] * multiplier))
     if best > m.PROGRESS_THRESHOLD:
@@ -129,16 +139,20 @@ def score_scenes(
     human = None
     if "v2" in versions:
         human = simulate_plans(initial, np.stack([s.human_trajectory for s in scenes]), start_us=start)
+    both = np.stack([reference, agent], 1)  # (S, 2, 41, 11): the reference normalises progress
+    c = comfort(both.reshape(-1, *both.shape[2:]), "v1").all(-1).reshape(len(scenes), 2) if "v1" in versions else None
+    hc = m.history_comfort_batch(scenes, both) if "v2" in versions else None
     rows = []
     for i, scene in enumerate(scenes):
         row: dict = {"token": scene.token, "log_name": scene.log_name, "timestamp_us": scene.timestamp_us}
-        both = np.stack([reference[i], agent[i]])
         if "v1" in versions:
-            sub = {k: float(v[1]) for k, v in score_proposals(scene, both, "v1").items()}
+            checks = {"c": c[i].astype(np.float64)}
+            sub = {k: float(v[1]) for k, v in score_proposals(scene, both[i], "v1", comfort_checks=checks).items()}
             row |= {f"v1_{k}": sub[k] for k in V1_COLUMNS[:-1]}
             row["v1_pdms"] = pdms(sub)
         if "v2" in versions:
-            sub = {k: float(v[1]) for k, v in score_proposals(scene, both, "v2").items()}
+            checks = {"hc": hc[i]}
+            sub = {k: float(v[1]) for k, v in score_proposals(scene, both[i], "v2", comfort_checks=checks).items()}
             if human_filter:
                 ref = score_proposals(scene, human[i : i + 1], "v2", history=False)
                 for k in FILTERED:

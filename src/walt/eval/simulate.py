@@ -149,9 +149,14 @@ def _lower_triangular_design(coef: np.ndarray) -> np.ndarray:
 
 
 def _regularised_lstsq(a: np.ndarray, y: np.ndarray, penalty: np.ndarray) -> np.ndarray:
-    """argmin ||y - A x||^2 + x^T P x for a batch, through the pseudo-inverse of the normal matrix."""
-    normal = np.swapaxes(a, -1, -2) @ a + penalty
-    return (np.linalg.pinv(normal) @ np.swapaxes(a, -1, -2) @ y[..., None])[..., 0]
+    """argmin ||y - A x||^2 + x^T P x for a batch: the normal equations (A^T A + P) x = A^T y.
+
+    navsim multiplies by the pseudo-inverse of the normal matrix; the matrix is symmetric positive
+    definite here (the penalties make it so), where the pseudo-inverse is the inverse, so a direct
+    solve gives the same x (to rounding, ~1e-13 in the tracked states) at a fraction of the SVD's cost.
+    """
+    a_t = np.swapaxes(a, -1, -2)
+    return np.linalg.solve(a_t @ a + penalty, (a_t @ y[..., None]))[..., 0]
 
 
 def _profile(initial: np.ndarray, rates: np.ndarray) -> np.ndarray:
