@@ -48,7 +48,9 @@ plans = z["prop_plan"][human]
 scored = [scenes[s] for s in z["prop_scene"][human]]
 out = {}
 for v in ("v1", "v2"):
-    t = time.perf_counter(); score_scenes(scored, plans, (v,)); out[f"batch_{v}"] = (time.perf_counter() - t) / len(scored)
+    t = time.perf_counter()
+    score_scenes(scored, plans, (v,))
+    out[f"batch_{v}"] = (time.perf_counter() - t) / len(scored)
     t = time.perf_counter()
     for i in range(len(scored)):
         score_scenes(scored[i : i + 1], plans[i : i + 1], (v,))
@@ -120,13 +122,14 @@ def main() -> None:
             )
     from walt.utils.machine import describe
 
+    source = args.navsim.relative_to(ROOT) if args.navsim.is_relative_to(ROOT) else args.navsim
     text = (
         "# PDM score and PDM-Closed per core: walt and navsim\n\n"
         f"Machine: {describe()}; one thread per process. Command: `python experiments/benchmarks/pdm_speed.py "
         f"--repeats {args.repeats}{' --against ' + args.against if args.against else ''}`.\n"
         f"Inputs: the differential harness's 120 scenes (human plan against PDM-Closed, human filter on in v2); "
         f"PDM-Closed on 40 of them. Medians of {args.repeats} interleaved runs; navsim's times: median per "
-        f"scene of `pdm_score` in `{args.navsim.relative_to(ROOT) if args.navsim.is_relative_to(ROOT) else args.navsim}`.\n\n"
+        f"scene of `pdm_score` in `{source}`.\n\n"
         + "\n".join(lines)
         + "\n"
     )
