@@ -11,7 +11,7 @@ import pytest
 
 from oracles import pdm_loops as oracle
 from walt.eval import metrics as m
-from walt.eval.reference import proposals
+from walt.eval.reference import OFFSETS, offset_path, path_obstacles, proposals
 from walt.eval.score import _kept_objects
 from walt.eval.simulate import simulate, simulate_plans
 from walt.eval.split import _read_scene, metric_cache_paths
@@ -70,5 +70,11 @@ def test_vectorised_metrics_equal_the_loops_on_the_tiny_world(scenes):
 def test_vectorised_metrics_equal_the_loops_on_pdm_closed_proposals(scenes):
     for scene in scenes[::3]:
         seen, refs, _ = proposals(scene)
+        for offset in OFFSETS:  # PDM-Closed's obstacles along each path, step by step
+            path = offset_path(scene.centerline_poses, offset)
+            pairs = zip(path_obstacles(seen, path), oracle.path_obstacles(seen, path), strict=True)
+            for (s_new, v_new), (s_old, v_old) in pairs:
+                np.testing.assert_array_equal(s_new, s_old)
+                np.testing.assert_array_equal(v_new, v_old)
         states = simulate(np.broadcast_to(scene.ego_state, (len(refs), 7)), refs)
         _compare(seen, states, np.ones(len(seen.object_tokens), dtype=bool), "v1")

@@ -17,6 +17,7 @@ from walt.eval.metrics import (
     _is_ahead,
     _is_behind,
 )
+from walt.eval.reference import STEPS, WIDTH, _path_s
 from walt.eval.simulate import HEADING, VX, VY, X, Y
 
 
@@ -108,3 +109,33 @@ def lane_keeping(scene, area) -> np.ndarray:
                 out[p] = 0.0
                 break
     return out
+
+
+def path_obstacles(scene, path: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per step (0 ... 39): arc lengths where obstacles enter the ego's corridor along ``path``, and
+    their speeds along it (0 for red lights)."""
+    line = shapely.LineString(path[:, :2])
+    corridor = line.buffer(WIDTH / 2, cap_style="flat")
+    grid = _path_s(path)
+    heading = path[:, 2]
+    lights = scene.red_lights
+    light_hit = shapely.intersects(corridor, lights) if len(lights) else np.zeros(0, dtype=bool)
+    light_s = np.array([_entry(line, corridor, p) for p in lights[light_hit]])
+    out = []
+    for step in range(STEPS):
+        polys = scene.object_polygons[step]
+        present = np.flatnonzero([p is not None for p in polys])
+        hit = present[shapely.intersects(corridor, polys[present])] if len(present) else present
+        s_obj = np.array([_entry(line, corridor, polys[n]) for n in hit])
+        k = np.clip(np.searchsorted(grid, s_obj), 0, len(path) - 1)
+        v = scene.object_velocities[step, hit]
+        v_obj = v[:, 0] * np.cos(heading[k]) + v[:, 1] * np.sin(heading[k]) if len(hit) else np.zeros(0)
+        s_red = light_s[scene.red_10hz[step][light_hit]] if len(light_s) else np.zeros(0)
+        out.append((np.concatenate([s_obj, s_red]), np.concatenate([v_obj, np.zeros(len(s_red))])))
+    return out
+
+
+def _entry(line, corridor, polygon) -> float:
+    """The smallest arc length of the part of ``polygon`` inside the corridor."""
+    coords = shapely.get_coordinates(shapely.intersection(corridor, polygon))
+    return float(shapely.line_locate_point(line, shapely.points(coords)).min()) if len(coords) else np.inf

@@ -87,34 +87,44 @@ def forecast_scene(scene: ScoringScene) -> ScoringScene:
 
 def path_obstacles(scene: ScoringScene, path: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per step (0 ... 39): arc lengths where obstacles enter the ego's corridor along ``path``, and
-    their speeds along it (0 for red lights)."""
+    their speeds along it (0 for red lights). Every step's objects are intersected with the corridor
+    in one call, and every entry point is located on the path in one call."""
     line = shapely.LineString(path[:, :2])
     corridor = line.buffer(WIDTH / 2, cap_style="flat")
+    shapely.prepare(corridor)
     grid = _path_s(path)
     heading = path[:, 2]
     lights = scene.red_lights
     light_hit = shapely.intersects(corridor, lights) if len(lights) else np.zeros(0, dtype=bool)
-    light_s = np.array([_entry(line, corridor, p) for p in lights[light_hit]])
+    light_s = _entries(line, corridor, lights[light_hit])
+    polys = scene.object_polygons[:STEPS]
+    t_idx, n_idx = np.nonzero(polys != None)  # noqa: E711 (elementwise on an object array)
+    hit = shapely.intersects(corridor, polys[t_idx, n_idx])
+    t_idx, n_idx = t_idx[hit], n_idx[hit]  # np.nonzero's order: by step, then object
+    s_all = _entries(line, corridor, polys[t_idx, n_idx])
+    bounds = np.searchsorted(t_idx, np.arange(STEPS + 1))
     out = []
     for step in range(STEPS):
-        polys = scene.object_polygons[step]
-        present = np.flatnonzero([p is not None for p in polys])
-        hit = present[shapely.intersects(corridor, polys[present])] if len(present) else present
-        s_obj = np.array([_entry(line, corridor, polys[n]) for n in hit])
+        sl = slice(bounds[step], bounds[step + 1])
+        s_obj, objects = s_all[sl], n_idx[sl]
         k = np.clip(np.searchsorted(grid, s_obj), 0, len(path) - 1)
-        v = scene.object_velocities[step, hit]
-        v_obj = v[:, 0] * np.cos(heading[k]) + v[:, 1] * np.sin(heading[k]) if len(hit) else np.zeros(0)
-        red = light_hit.copy()
-        red[light_hit] = scene.red_10hz[step][light_hit]
+        v = scene.object_velocities[step, objects]
+        v_obj = v[:, 0] * np.cos(heading[k]) + v[:, 1] * np.sin(heading[k]) if len(objects) else np.zeros(0)
         s_red = light_s[scene.red_10hz[step][light_hit]] if len(light_s) else np.zeros(0)
         out.append((np.concatenate([s_obj, s_red]), np.concatenate([v_obj, np.zeros(len(s_red))])))
     return out
 
 
-def _entry(line, corridor, polygon) -> float:
-    """The smallest arc length of the part of ``polygon`` inside the corridor."""
-    coords = shapely.get_coordinates(shapely.intersection(corridor, polygon))
-    return float(shapely.line_locate_point(line, shapely.points(coords)).min()) if len(coords) else np.inf
+def _entries(line, corridor, polygons: np.ndarray) -> np.ndarray:
+    """For each polygon, the smallest arc length along ``line`` of its part inside the corridor (inf if none)."""
+    out = np.full(len(polygons), np.inf)
+    if not len(polygons):
+        return out
+    coords, owner = shapely.get_coordinates(shapely.intersection(corridor, polygons), return_index=True)
+    if len(coords):
+        s = shapely.line_locate_point(line, shapely.points(coords))
+        np.minimum.at(out, owner, s)
+    return out
 
 
 def idm_proposal(scene: ScoringScene, path: np.ndarray, obstacles, target_speed: float, idm: IDMConfig) -> np.ndarray:
