@@ -11,7 +11,7 @@ import pytest
 
 from oracles import pdm_loops as oracle
 from walt.eval import metrics as m
-from walt.eval.reference import OFFSETS, offset_path, path_obstacles, proposals
+from walt.eval.reference import OFFSETS, locate_on_line, offset_path, path_obstacles, proposals
 from walt.eval.score import _kept_objects
 from walt.eval.simulate import simulate, simulate_plans
 from walt.eval.split import _read_scene, metric_cache_paths
@@ -78,3 +78,19 @@ def test_vectorised_metrics_equal_the_loops_on_pdm_closed_proposals(scenes):
                 np.testing.assert_array_equal(v_new, v_old)
         states = simulate(np.broadcast_to(scene.ego_state, (len(refs), 7)), refs)
         _compare(seen, states, np.ones(len(seen.object_tokens), dtype=bool), "v1")
+
+
+def test_locating_points_on_a_line_equals_geos_to_the_last_bit():
+    import shapely
+
+    rng = np.random.default_rng(0)
+    for trial in range(40):
+        t = np.linspace(0, rng.uniform(5, 150), rng.integers(3, 400))
+        curv = rng.uniform(-0.08, 0.08)
+        vertices = np.stack([np.sin(curv * t) / curv, (1 - np.cos(curv * t)) / curv], 1)
+        if trial % 5 == 0:
+            vertices = np.insert(vertices, 1, vertices[1], axis=0)  # a zero-length segment
+        near = vertices[rng.integers(0, len(vertices), 600)] + rng.normal(0, 0.6, (600, 2))
+        points = np.concatenate([near, vertices[::7], rng.normal(0, 300, (5, 2))])  # + vertices, + far away
+        geos = shapely.line_locate_point(shapely.LineString(vertices), shapely.points(points))
+        np.testing.assert_array_equal(locate_on_line(vertices, points, 1.2), geos)

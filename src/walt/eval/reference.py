@@ -122,8 +122,54 @@ def _entries(line, corridor, polygons: np.ndarray) -> np.ndarray:
         return out
     coords, owner = shapely.get_coordinates(shapely.intersection(corridor, polygons), return_index=True)
     if len(coords):
-        s = shapely.line_locate_point(line, shapely.points(coords))
-        np.minimum.at(out, owner, s)
+        np.minimum.at(out, owner, locate_on_line(shapely.get_coordinates(line), coords, WIDTH / 2))
+    return out
+
+
+LOCATE_CANDIDATES = 16  # nearest segments examined per point
+
+
+def locate_on_line(vertices: np.ndarray, points: np.ndarray, reach: float) -> np.ndarray:
+    """``shapely.line_locate_point`` of ``points`` (Q, 2) on the polyline ``vertices`` (M, 2), equal to
+    GEOS's to the last bit, fast for points within ``reach`` of the line.
+
+    GEOS projects a point onto its nearest segment (the first one on ties) and returns the length
+    along the line to there; it tries every segment. Here only the segments whose midpoints lie
+    within ``reach`` + half the longest segment are tried (every segment within ``reach`` of the point
+    is among them), found with a k-d tree, and evaluated with GEOS's formulas. A point whose nearest
+    candidate is farther than ``reach`` (a nearer segment may be missing), or with more candidates
+    than ``LOCATE_CANDIDATES``, is left to GEOS itself.
+    """
+    from scipy.spatial import cKDTree
+
+    a, b = vertices[:-1], vertices[1:]
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    len2 = dx * dx + dy * dy
+    length = np.sqrt(len2)
+    start = np.concatenate([[0.0], np.cumsum(length)[:-1]])
+    n = len(a)
+    k = min(LOCATE_CANDIDATES, n)
+    dist, seg = cKDTree(0.5 * (a + b)).query(points, k=k, distance_upper_bound=reach + length.max() / 2 + 1e-3)
+    dist, seg = dist.reshape(len(points), k), seg.reshape(len(points), k)
+    fallback = (seg[:, 0] == n) | (np.isfinite(dist[:, -1]) & (k < n))  # none, or possibly more than k
+    seg = np.sort(seg, axis=1)  # by segment index: argmin below keeps the first of equal distances
+    ok = seg < n
+    s = np.where(ok, seg, 0)
+    px, py = points[:, 0, None], points[:, 1, None]
+    ax, ay, sx, sy, l2 = a[s, 0], a[s, 1], dx[s], dy[s], len2[s]
+    with np.errstate(invalid="ignore", divide="ignore"):  # zero-length segments: GEOS's point distance, r = 0
+        r = np.where(l2 > 0, ((px - ax) * sx + (py - ay) * sy) / l2, 0.0)
+        across = np.abs(((ay - py) * sx - (ax - px) * sy) / l2) * np.sqrt(l2)
+    to_a = np.sqrt((px - ax) ** 2 + (py - ay) ** 2)
+    to_b = np.sqrt((px - b[s, 0]) ** 2 + (py - b[s, 1]) ** 2)
+    d = np.where(ok, np.where(r <= 0.0, to_a, np.where(r >= 1.0, to_b, across)), np.inf)
+    j = np.argmin(d, axis=1)
+    rows = np.arange(len(points))
+    fallback |= d[rows, j] > reach  # a nearer segment could lie outside the candidates
+    sj, rj = s[rows, j], r[rows, j]
+    out = np.where(rj <= 0.0, start[sj], np.where(rj <= 1.0, start[sj] + rj * length[sj], start[sj] + length[sj]))
+    if fallback.any():
+        out[fallback] = shapely.line_locate_point(shapely.LineString(vertices), shapely.points(points[fallback]))
     return out
 
 

@@ -38,6 +38,13 @@ class Fitted:
 Build = Callable[[], tuple[Any, Any]]  # () -> (datamodule, task), called after seeding
 
 
+def numerics(cfg: DictConfig) -> dict:
+    """What of ``cfg.trainer`` changes the trained weights, for a training stage's key: the precision
+    (``32-true`` or ``bf16-mixed``). Devices and strategy do not: the global batch and every draw are
+    the same on any number of ranks."""
+    return {"precision": str(OmegaConf.select(cfg, "trainer.precision", default="32-true"))}
+
+
 def callbacks(cfg: DictConfig, work: Path, monitor: str | None) -> list:
     """The configured callbacks; ``model_checkpoint`` writes into ``work/checkpoints`` (best by
     ``monitor`` when the stage selects, else only ``last.ckpt``)."""

@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import EXPERIMENTS, TARGETS, repa_problem
 from walt.stages.data import SCENE_KEYS
-from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
+from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import PREDICTIONS, StageEntry, StageStore
 from walt.stages.tokenizer import tokenizer_entry
@@ -63,6 +63,7 @@ def planner_key(cfg: DictConfig) -> tuple[dict, dict]:
         "optim": plain(p.optim),
         "train": plain(p.train),
         "seed": int(cfg.seed),
+        "trainer": numerics(cfg),
         "data": {k: data[k] for k in (*SCENE_KEYS, "shuffle_tokens")},
     }
     if uses_repa(cfg):

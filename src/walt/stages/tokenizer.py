@@ -11,7 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import OBJECTIVES
 from walt.stages.data import SCENE_KEYS
-from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
+from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
 from walt.utils.config import plain
@@ -37,6 +37,7 @@ def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
         "optim": plain(t.optim),
         "train": plain(t.train),
         "seed": int(cfg.seed),
+        "trainer": numerics(cfg),
         "data": {k: data[k] for k in SCENE_KEYS},
     }
     inputs = {}

@@ -9,7 +9,7 @@ from typing import Any
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
+from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
 from walt.stages.world import world_entry
@@ -35,6 +35,7 @@ def world_model_entry(store_root: str, cfg: DictConfig) -> StageEntry:
         "optim": plain(wm.optim),
         "train": plain(wm.train),
         "seed": int(wm.seed),
+        "trainer": numerics(cfg),
     }
     return StageStore(store_root).entry("world_model", key, {"bev": bev_entry(store_root, cfg).hash})
 
