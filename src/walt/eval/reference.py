@@ -173,9 +173,17 @@ def locate_on_line(vertices: np.ndarray, points: np.ndarray, reach: float) -> np
     return out
 
 
-def idm_proposal(scene: ScoringScene, path: np.ndarray, obstacles, target_speed: float, idm: IDMConfig) -> np.ndarray:
-    """Rear-axle poses (41, 3) of an IDM rollout along ``path`` toward ``target_speed``."""
-    s = float(shapely.line_locate_point(shapely.LineString(path[:, :2]), shapely.Point(scene.ego_state[:2])))
+def start_on_path(scene: ScoringScene, path: np.ndarray) -> float:
+    """The ego's arc length along ``path`` at t = 0."""
+    return float(shapely.line_locate_point(shapely.LineString(path[:, :2]), shapely.Point(scene.ego_state[:2])))
+
+
+def idm_proposal(
+    scene: ScoringScene, path: np.ndarray, obstacles, target_speed: float, idm: IDMConfig, start: float | None = None
+) -> np.ndarray:
+    """Rear-axle poses (41, 3) of an IDM rollout along ``path`` toward ``target_speed`` (from ``start``,
+    the ego's arc length on the path, :func:`start_on_path` when not given)."""
+    s = start_on_path(scene, path) if start is None else float(start)
     v = max(0.0, float(scene.ego_state[3]))
     front = REAR_TO_CENTER + LENGTH / 2  # rear axle to front bumper
     out = [s]
@@ -207,9 +215,9 @@ def proposals(
     out = []
     for offset in OFFSETS:
         path = offset_path(scene.centerline_poses, offset)
-        obstacles = path_obstacles(seen, path)
+        obstacles, start = path_obstacles(seen, path), start_on_path(seen, path)
         for fraction in SPEED_FRACTIONS:
-            out.append(idm_proposal(seen, path, obstacles, fraction * limit, idm))
+            out.append(idm_proposal(seen, path, obstacles, fraction * limit, idm, start))
     return seen, np.stack(out), limit
 
 
