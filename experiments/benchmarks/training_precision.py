@@ -123,7 +123,11 @@ def time_steps(name: str, scale: str, device: str, precision: str, compiled: boo
     task.train()
     params = [p for p in task.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-4)
-    fn = torch.compile(loss_fn) if compiled else loss_fn
+    if compiled:  # the network's forward (the objective's keyed draws stay eager)
+        for name in ("net", "tokenizer"):
+            if isinstance(getattr(task, name, None), torch.nn.Module):
+                setattr(task, name, torch.compile(getattr(task, name)))
+    fn = loss_fn
 
     def step(i: int) -> None:
         with _autocast(device, precision):
