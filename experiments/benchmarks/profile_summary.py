@@ -1,7 +1,8 @@
 """Where a `walt-train` run spends its CPU time, stage by stage, from a py-spy profile.
 
     py-spy record --subprocesses --rate 50 --format raw -o run.txt -- walt-train experiment=walt paths.root=DIR
-    python experiments/benchmarks/profile_summary.py run.txt --stages DIR/logs/all/runs/<run>/stages.json [--out FILE.md]
+    python experiments/benchmarks/profile_summary.py run.txt --stages DIR/logs/all/runs/<run>/stages.json \
+        [--out FILE.md]
 
 py-spy samples every process of the run (the main process and the worker processes the world,
 the BEV rasters, the reference and the scorer start) ``rate`` times a second; each sample is one
