@@ -12,9 +12,9 @@ import pytest
 from oracles import pdm_loops as oracle
 from walt.eval import metrics as m
 from walt.eval.reference import OFFSETS, locate_on_line, offset_path, path_obstacles, proposals
-from walt.eval.score import _kept_objects
+from walt.eval.score import kept_objects
 from walt.eval.simulate import simulate, simulate_plans
-from walt.eval.split import _read_scene, metric_cache_paths
+from walt.eval.split import metric_cache_paths, read_scene
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def scenes(pipeline) -> list:
         **metric_cache_paths(world / "metric_cache" / "val"),
         **metric_cache_paths(world / "metric_cache" / "test"),
     }
-    return [_read_scene(p) for p in paths.values()]
+    return [read_scene(p) for p in paths.values()]
 
 
 def _plans(scene, n: int = 6) -> np.ndarray:
@@ -61,7 +61,7 @@ def test_vectorised_metrics_equal_the_loops_on_the_tiny_world(scenes):
             seen = scene.for_version(version)
             plans = _plans(seen)
             states = simulate_plans(np.broadcast_to(seen.ego_state, (len(plans), 7)), plans)
-            keep = _kept_objects(seen, version)
+            keep = kept_objects(seen, version)
             _compare(seen, states, keep, version)
             hit += int((oracle.no_at_fault_collisions(seen, states, m.ego_area(seen, states), keep) < 1).sum())
     assert hit > 0  # the perturbed plans do collide somewhere, so NC's judging is exercised

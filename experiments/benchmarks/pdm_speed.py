@@ -129,9 +129,7 @@ def main() -> None:
         f"--repeats {args.repeats}{' --against ' + args.against if args.against else ''}`.\n"
         f"Inputs: the differential harness's 120 scenes (human plan against PDM-Closed, human filter on in v2); "
         f"PDM-Closed on 40 of them. Medians of {args.repeats} interleaved runs; navsim's times: median per "
-        f"scene of `pdm_score` in `{source}`.\n\n"
-        + "\n".join(lines)
-        + "\n"
+        f"scene of `pdm_score` in `{source}`.\n\n" + "\n".join(lines) + "\n"
     )
     print(text)
     if args.out:

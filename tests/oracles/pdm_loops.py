@@ -9,15 +9,15 @@ import shapely
 from walt.eval.metrics import (
     LK_DEVIATION,
     LK_STEPS,
-    STOPPED_EGO_SPEED,
     STOPPED_SPEED,
     TTC_LAST_STEP,
     TTC_OFFSETS,
-    _angle,
-    _is_ahead,
-    _is_behind,
+    collision_score,
+    is_ahead,
+    is_behind,
+    relative_angle,
 )
-from walt.eval.reference import STEPS, WIDTH, _path_s
+from walt.eval.reference import STEPS, WIDTH, path_arc_lengths
 from walt.eval.simulate import HEADING, VX, VY, X, Y
 
 
@@ -30,7 +30,6 @@ def no_at_fault_collisions(scene, states: np.ndarray, area, keep: np.ndarray) ->
     """NC per proposal in {0, 0.5, 1}; ``keep`` (N,) masks the objects the traffic policy keeps."""
     p_count, steps = states.shape[:2]
     out = np.ones(p_count)
-    speed = np.hypot(states[..., VX], states[..., VY])
     for p in range(p_count):
         ignore = np.zeros(len(scene.object_tokens), dtype=bool)
         for t in range(steps):
@@ -40,22 +39,8 @@ def no_at_fault_collisions(scene, states: np.ndarray, area, keep: np.ndarray) ->
             ego = area.polygons[p, t]
             hits = idx[shapely.intersects(ego, scene.object_polygons[t, idx])]
             for n in hits:
-                ignore[n] = True  # each object is judged once per proposal
-                if speed[p, t] <= STOPPED_EGO_SPEED:
-                    continue  # stopped ego: not at fault
-                if scene.object_stopped[n]:
-                    at_fault = True
-                else:
-                    angle = _angle(states[p, t, [X, Y]], states[p, t, HEADING], scene.object_polygons[t, n])
-                    if _is_behind(angle):
-                        at_fault = False  # rear-ended
-                    else:
-                        front = shapely.LineString(area.corners[p, t, [0, 3]])  # FL -> FR
-                        at_fault = bool(shapely.intersects(front, scene.object_polygons[t, n])) or bool(
-                            area.multiple_lanes_or_non_drivable[p, t]
-                        )
-                if at_fault:
-                    out[p] = min(out[p], 0.0 if scene.object_is_agent[n] else 0.5)
+                ignore[n] = True  # each object is judged once per proposal, at its first contact
+                out[p] = min(out[p], collision_score(scene, states, area, p, t, n))
     return out
 
 
@@ -85,8 +70,8 @@ def time_to_collision(scene, states: np.ndarray, area, keep: np.ndarray, version
                 ego = shapely.transform(area.polygons[p, t], lambda c, s=shift: c + s)
                 hits = idx[shapely.intersects(ego, scene.object_polygons[t + k, idx])]
                 for n in hits:
-                    angle = _angle(states[p, t, [X, Y]], heading, scene.object_polygons[t + k, n])
-                    if _is_ahead(angle) or (lenient and not _is_behind(angle)):
+                    angle = relative_angle(states[p, t, [X, Y]], heading, scene.object_polygons[t + k, n])
+                    if is_ahead(angle) or (lenient and not is_behind(angle)):
                         out[p] = 0.0
                         break
                     ignore[n] = True
@@ -116,7 +101,7 @@ def path_obstacles(scene, path: np.ndarray) -> list[tuple[np.ndarray, np.ndarray
     their speeds along it (0 for red lights)."""
     line = shapely.LineString(path[:, :2])
     corridor = line.buffer(WIDTH / 2, cap_style="flat")
-    grid = _path_s(path)
+    grid = path_arc_lengths(path)
     heading = path[:, 2]
     lights = scene.red_lights
     light_hit = shapely.intersects(corridor, lights) if len(lights) else np.zeros(0, dtype=bool)

@@ -75,7 +75,7 @@ def ego_area(scene: ScoringScene, states: np.ndarray) -> EgoArea:
     )
 
 
-def _angle(origin: np.ndarray, heading: float, polygon) -> float:
+def relative_angle(origin: np.ndarray, heading: float, polygon) -> float:
     """Angle (rad) between the ego heading and the vector from the rear axle ``origin`` to the object's
     centroid, computed as nuPlan's ``get_agent_relative_angle`` (which navsim's NC and TTC use): the
     arccos of the dot product with the normalised vector. That is NaN when rounding puts the dot
@@ -89,11 +89,11 @@ def _angle(origin: np.ndarray, heading: float, polygon) -> float:
         return float(np.arccos(np.dot(ego, agent / np.linalg.norm(agent))))
 
 
-def _is_ahead(angle: float) -> bool:
+def is_ahead(angle: float) -> bool:
     return bool(angle < np.deg2rad(AHEAD_DEG))
 
 
-def _is_behind(angle: float) -> bool:
+def is_behind(angle: float) -> bool:
     return bool(angle > np.deg2rad(BEHIND_DEG))
 
 
@@ -126,25 +126,30 @@ def no_at_fault_collisions(scene: ScoringScene, states: np.ndarray, area: EgoAre
     p_idx, t_idx, n_idx = np.nonzero(near)
     hits = np.zeros(near.shape, dtype=bool)
     hits[p_idx, t_idx, n_idx] = shapely.intersects(area.polygons[p_idx, t_idx], scene.object_polygons[t_idx, n_idx])
-    speed = np.hypot(states[..., VX], states[..., VY])
     for p, n in zip(*np.nonzero(hits.any(1)), strict=True):
         t = int(np.argmax(hits[p, :, n]))  # the first step: the object is ignored afterwards
-        if speed[p, t] <= STOPPED_EGO_SPEED:
-            continue  # stopped ego: not at fault
-        if scene.object_stopped[n]:
-            at_fault = True
-        else:
-            angle = _angle(states[p, t, [X, Y]], states[p, t, HEADING], scene.object_polygons[t, n])
-            if _is_behind(angle):
-                at_fault = False  # rear-ended
-            else:
-                front = shapely.LineString(area.corners[p, t, [0, 3]])  # FL -> FR
-                at_fault = bool(shapely.intersects(front, scene.object_polygons[t, n])) or bool(
-                    area.multiple_lanes_or_non_drivable[p, t]
-                )
-        if at_fault:
-            out[p] = min(out[p], 0.0 if scene.object_is_agent[n] else 0.5)
+        out[p] = min(out[p], collision_score(scene, states, area, p, t, n))
     return out
+
+
+def collision_score(scene: ScoringScene, states: np.ndarray, area: EgoArea, p: int, t: int, n: int) -> float:
+    """NC's verdict on proposal p first touching object n at step t: 1 (not at fault), 0.5 (at fault,
+    a static object) or 0 (at fault, an agent)."""
+    if np.hypot(states[p, t, VX], states[p, t, VY]) <= STOPPED_EGO_SPEED:
+        return 1.0  # stopped ego: not at fault
+    if scene.object_stopped[n]:
+        at_fault = True
+    else:
+        angle = relative_angle(states[p, t, [X, Y]], states[p, t, HEADING], scene.object_polygons[t, n])
+        if is_behind(angle):
+            at_fault = False  # rear-ended
+        else:
+            front = shapely.LineString(area.corners[p, t, [0, 3]])  # FL -> FR
+            polygon = scene.object_polygons[t, n]
+            at_fault = bool(shapely.intersects(front, polygon)) or bool(area.multiple_lanes_or_non_drivable[p, t])
+    if not at_fault:
+        return 1.0
+    return 0.0 if scene.object_is_agent[n] else 0.5
 
 
 def drivable_area_compliance(area: EgoArea) -> np.ndarray:
@@ -236,8 +241,8 @@ def time_to_collision(scene: ScoringScene, states: np.ndarray, area: EgoArea, ke
             if n in ignore:
                 continue
             polygon = scene.object_polygons[t + TTC_OFFSETS[k_idx[j]], n]
-            angle = _angle(states[p, t, [X, Y]], states[p, t, HEADING], polygon)
-            if _is_ahead(angle) or (lenient[p, t] and not _is_behind(angle)):
+            angle = relative_angle(states[p, t, [X, Y]], states[p, t, HEADING], polygon)
+            if is_ahead(angle) or (lenient[p, t] and not is_behind(angle)):
                 out[p] = 0.0
                 break
             ignore.add(n)

@@ -36,7 +36,7 @@ class IDMConfig:
     exponent: float = 10.0  # free-road term (v / v0)^delta
 
 
-def _path_s(poses: np.ndarray) -> np.ndarray:
+def path_arc_lengths(poses: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=-1))])
 
 
@@ -48,7 +48,7 @@ def offset_path(poses: np.ndarray, offset: float) -> np.ndarray:
 
 def path_poses(poses: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Poses at arc lengths ``s`` along the path (clipped to its ends), heading interpolated unwrapped."""
-    grid = _path_s(poses)
+    grid = path_arc_lengths(poses)
     heading = np.unwrap(poses[:, 2])
     out = np.stack([np.interp(s, grid, poses[:, 0]), np.interp(s, grid, poses[:, 1]), np.interp(s, grid, heading)], -1)
     out[..., 2] = principal_value(out[..., 2])
@@ -92,7 +92,7 @@ def path_obstacles(scene: ScoringScene, path: np.ndarray) -> list[tuple[np.ndarr
     line = shapely.LineString(path[:, :2])
     corridor = line.buffer(WIDTH / 2, cap_style="flat")
     shapely.prepare(corridor)
-    grid = _path_s(path)
+    grid = path_arc_lengths(path)
     heading = path[:, 2]
     lights = scene.red_lights
     light_hit = shapely.intersects(corridor, lights) if len(lights) else np.zeros(0, dtype=bool)

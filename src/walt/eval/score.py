@@ -33,7 +33,7 @@ FILTERED = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")  # the human fil
 EC_MAX_GAP_S = 0.55
 
 
-def _kept_objects(scene: ScoringScene, version: str) -> np.ndarray:
+def kept_objects(scene: ScoringScene, version: str) -> np.ndarray:
     """v2's log-replay policy drops every object overlapping the ego at t = 0; v1 keeps all."""
     keep = np.ones(len(scene.object_tokens), dtype=bool)
     if version == "v2" and len(keep):
@@ -56,7 +56,7 @@ def score_proposals(
     comfort_checks = comfort_checks or {}
     scene = scene.for_version(version)  # v2 observes the objects of t = 0 ... 4 s only, as navsim v2
     area = m.ego_area(scene, states)
-    keep = _kept_objects(scene, version)
+    keep = kept_objects(scene, version)
     out = {
         "nc": m.no_at_fault_collisions(scene, states, area, keep),
         "dac": m.drivable_area_compliance(area),

@@ -48,7 +48,7 @@ def token_list_hash(tokens) -> str:
     return hashlib.sha256("\n".join(sorted(tokens)).encode()).hexdigest()[:16]
 
 
-def _read_scene(path: Path) -> ScoringScene:
+def read_scene(path: Path) -> ScoringScene:
     from walt.eval.metric_cache import read_metric_cache
 
     try:
@@ -91,7 +91,7 @@ def reference_chunk(args) -> dict:
     limits_cache: dict = {}
     out = {"tokens": [], "poses": [], "proposal": [], "score": []}
     for path in paths:
-        scene = _read_scene(Path(path))
+        scene = read_scene(Path(path))
         limit = lane_speed_limit(scene, map_speed_limits(maps_dir, scene.map_name, limits_cache))
         ref = pdm_closed(scene, limit)
         out["tokens"].append(scene.token)
@@ -156,7 +156,7 @@ def constant_velocity_plan(scene: ScoringScene) -> np.ndarray:
 
 def _score_chunk(args):
     paths, plans, references, versions, human_filter = args
-    scenes = [_read_scene(Path(p)) for p in paths]
+    scenes = [read_scene(Path(p)) for p in paths]
     for s in scenes:
         s.reference = references.get(s.token)
     if isinstance(plans, str):
@@ -232,7 +232,7 @@ class BatchScorer:
         missing = [t for t in tokens if t not in self.paths]
         if missing:
             raise ScoringError(f"{len(missing)} scene(s) have no metric cache, e.g. {missing[:3]}")
-        scenes = [_read_scene(self.paths[t]) for t in tokens]
+        scenes = [read_scene(self.paths[t]) for t in tokens]
         for s in scenes:
             s.reference = self.references.get(s.token)
         return score_scenes(scenes, np.asarray(plans, dtype=np.float64), ("v1", "v2"), self.human_filter)
