@@ -251,11 +251,7 @@ def time_to_collision(scene: ScoringScene, states: np.ndarray, area: EgoArea, ke
 
 def history_comfort(scene: ScoringScene, states: np.ndarray) -> np.ndarray:
     """HC (v2): the six comfort checks on the logged past (-1.5 ... -0.2 s) followed by the plan's states."""
-    past = history_states(scene)
-    if past is None:
-        return np.ones(len(states))
-    padded = np.concatenate([np.broadcast_to(past[None], (len(states), *past.shape)), states], axis=1)
-    return comfort(padded, "v2").all(-1).astype(np.float64)
+    return history_comfort_batch([scene], np.asarray(states)[None])[0]
 
 
 def history_comfort_batch(scenes: list[ScoringScene], states: np.ndarray) -> np.ndarray:

@@ -20,6 +20,4 @@ class TrainingTask(L.LightningModule):
             self.log(f"{prefix}/{name}", value, batch_size=batch_size)
 
     def configure_optimizers(self):
-        cfg = OptimConfig(**self.hparams.optim)
-        total = self.trainer.estimated_stepping_batches if cfg.schedule != "constant" or cfg.warmup_steps else 1
-        return configure_optimizer(self, cfg, total)
+        return configure_optimizer(self, OptimConfig(**self.hparams.optim), self.trainer.estimated_stepping_batches)
