@@ -252,7 +252,8 @@ def junction(
         poly = unary_union([lanes_poly(ln) for ln in conn_lanes if ln.roadblock == rb_id]).convex_hull
         parts.roadblocks.append(Roadblock(rb_id, members, np.asarray(poly.exterior.coords), True, inter_id))
     mouths = [np.asarray(Polygon(rb.polygon).exterior.coords) for rb in parts.roadblocks if rb.id in app_rbs + exit_rbs]
-    mouth_pts = [p for poly in mouths for p in poly if np.linalg.norm(p) < mouth + 0.5]
+    pts = np.concatenate(mouths)
+    mouth_pts = pts[np.sqrt(np.vecdot(pts, pts)) < mouth + 0.5]  # np.linalg.norm of each point, bit for bit
     hull = unary_union([MultiPoint(mouth_pts).convex_hull, *[lanes_poly(ln) for ln in conn_lanes]])
     inter = hull.convex_hull.buffer(1.0, join_style="mitre")  # covers the kerb corners a turning footprint sweeps
     parts.intersections.append(Intersection(inter_id, np.asarray(inter.exterior.coords)))

@@ -8,12 +8,13 @@ slowed for curvature, leaders, stop lines at red (and stoppable yellow) lights a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from shapely.geometry import LineString
 
-from walt.data.synth.polyline import Polyline, wrap
+from walt.data.synth.polyline import Polyline, clamp, wrap
 from walt.data.synth.roadmap import RoadMap
 from walt.data.synth.traffic import IDM, LOOKAHEAD, STOP_MARGIN, Occupancy, PathFollower, leader_gap, light_gap
 from walt.vehicle import HALF_LENGTH, REAR_TO_CENTER, WHEEL_BASE, WIDTH
@@ -73,25 +74,16 @@ class Expert:
         kappa = np.abs(ref.curvature())
         self._v_curve = np.minimum(np.sqrt(A_LAT / np.maximum(kappa, 1e-6)), YAW_RATE / np.maximum(kappa, 1e-6))
 
-    def center(self) -> np.ndarray:
-        return np.array([self.x, self.y]) + REAR_TO_CENTER * np.array([np.cos(self.heading), np.sin(self.heading)])
-
-    def corners(self) -> np.ndarray:
-        """(4, 2) footprint corners: front-left, rear-left, rear-right, front-right."""
-        c = self.center()
-        f = np.array([np.cos(self.heading), np.sin(self.heading)])
-        left = np.array([-f[1], f[0]])
-        hl, hw = HALF_LENGTH, WIDTH / 2
-        return np.stack(
-            [c + hl * f + hw * left, c - hl * f + hw * left, c - hl * f - hw * left, c + hl * f - hw * left]
-        )
+    def center_xy(self) -> tuple[float, float]:
+        h = self.heading
+        return self.x + REAR_TO_CENTER * math.cos(h), self.y + REAR_TO_CENTER * math.sin(h)
 
     def _s_on(self, follower: PathFollower) -> float:
         """Arc length of the ego centre on a lane sequence (tracked: searched near the last value)."""
         key = id(follower)
         if key in self._memo:
             return self._memo[key]
-        s = float(follower.path.project(self.center(), near=self._s_hint.get(key))[0])
+        s = follower.path.project_point(*self.center_xy(), near=self._s_hint.get(key))[0]
         self._s_hint[key] = self._memo[key] = s
         return s
 
@@ -100,12 +92,15 @@ class Expert:
 
     def register(self, occ: Occupancy) -> None:
         """Occupy every lane the footprint's front half overlaps (both lanes during a lane change)."""
-        front = self.corners()[[0, 3]]
+        (cx, cy), fx, fy = self.center_xy(), math.cos(self.heading), math.sin(self.heading)
+        hl, hw = HALF_LENGTH, WIDTH / 2  # the front corners as in ``corners``, in floats
+        front_left = (cx + hl * fx + hw * -fy, cy + hl * fy + hw * fx)
+        front_right = (cx + hl * fx - hw * -fy, cy + hl * fy - hw * fx)
         tree, ids = self.road._lane_tree
-        hits = tree.query(LineString([front[0], self.center(), front[1]]), predicate="intersects")
+        hits = tree.query(LineString([front_left, (cx, cy), front_right]), predicate="intersects")
         for lane in (ids[k] for k in hits):
             key = ("lane", lane)
-            s_lane = float(self.road.lanes[lane].centerline.project(self.center(), near=self._s_hint.get(key))[0])
+            s_lane = self.road.lanes[lane].centerline.project_point(cx, cy, near=self._s_hint.get(key))[0]
             self._s_hint[key] = s_lane
             occ.add(lane, s_lane, HALF_LENGTH, self.v, self)
 
@@ -124,7 +119,7 @@ class Expert:
         return self.seq.path.length - (self._s_on(self.seq) + HALF_LENGTH)
 
     def _gap_ok(self, target: int, occ: Occupancy) -> bool:
-        center_s = float(self.road.lanes[target].centerline.project(self.center())[0])
+        center_s = self.road.lanes[target].centerline.project_point(*self.center_xy())[0]
         for s_lane, half, v, who in occ.by_lane.get(target, ()):
             if who is self:
                 continue
@@ -137,7 +132,7 @@ class Expert:
 
     def _start_lane_change(self, direction: int, target_lane: int, t: float) -> None:
         target = PathFollower(self.road, self._continuation(target_lane))
-        length = float(np.clip(self.v * 4.0, 20.0, 55.0))
+        length = clamp(self.v * 4.0, 20.0, 55.0)
         s_a = self.s_ref
         s_start = max(s_a - 15.0, 0.0)
         s_grid = np.arange(s_start, min(s_a + length, self.ref.length), 0.5)
@@ -149,14 +144,14 @@ class Expert:
         rest = target.path.xy(np.arange(b_end, target.path.length, 0.5))
         ref = Polyline(np.concatenate([blend, rest]))
         self._set_ref(ref)
-        self.s_ref = float(ref.project(np.array([self.x, self.y]))[0])
+        self.s_ref = ref.project_point(self.x, self.y)[0]
         self.lc = LaneChange(direction, target, self.s_ref, self.s_ref + length, t)
 
     def _decide(self, t: float, occ: Occupancy, v_des: float) -> None:
         lane = self.road.lanes[self.current_lane()]
         if lane.connector or not self.lane_changes:
             return
-        length = float(np.clip(self.v * 4.0, 20.0, 55.0))
+        length = clamp(self.v * 4.0, 20.0, 55.0)
         room = self.seq.lane_starts[self.seq.lanes.index(lane.id)] + lane.centerline.length - self._s_on(self.seq)
         candidates = []
         end = self._lane_end_distance()
@@ -176,7 +171,7 @@ class Expert:
                     g2, v2 = leader_gap(
                         self.road,
                         PathFollower(self.road, self._continuation(n)),
-                        float(self.road.lanes[n].centerline.project(self.center())[0]),
+                        self.road.lanes[n].centerline.project_point(*self.center_xy())[0],
                         HALF_LENGTH,
                         occ,
                         self,
@@ -192,7 +187,7 @@ class Expert:
 
     def plan(self, t: float, occ: Occupancy, dt: float) -> tuple[float, float]:
         """(acceleration, steering angle) for this step."""
-        self.s_ref = float(self.ref.project(np.array([self.x, self.y]), near=self.s_ref)[0])
+        self.s_ref = self.ref.project_point(self.x, self.y, near=self.s_ref)[0]
         lane = self.road.lanes[self.current_lane()]
         v_des = self.speed_factor * lane.speed_limit
         if self.lc is None and round(t / dt) % 5 == 0:
@@ -204,7 +199,7 @@ class Expert:
                 self.lc_events.append((self.lc.direction, self.lc.t_start, self.lc.t_mid or t, t))
                 self.seq = self.lc.target
                 self._set_ref(self.seq.path)
-                self.s_ref = float(self.ref.project(np.array([self.x, self.y]))[0])
+                self.s_ref = self.ref.project_point(self.x, self.y)[0]
                 self.lc = None
 
         # longitudinal: curvature-limited desired speed, then leaders, lights and lane ends
@@ -230,7 +225,7 @@ class Expert:
             need = -(self.v**2) / (2.0 * max(barrier, 0.3)) - 0.3 * max(0.0, 1.0 - barrier)
             if need < -0.6 or barrier < 3.0:
                 a = min(a, need)
-        a = float(np.clip(a, -6.0, self.idm.a_max))
+        a = clamp(a, -6.0, self.idm.a_max)
         if self.v < 0.05 and a > 0.0:
             self.held += dt
             if self.held < self.reaction:
@@ -238,15 +233,15 @@ class Expert:
         else:
             self.held = 0.0
         jerk = JERK if a > self.a - 1.5 else 8.0
-        a = float(np.clip(a, self.a - jerk * dt, self.a + jerk * dt))
+        a = clamp(a, self.a - jerk * dt, self.a + jerk * dt)
 
         # lateral: pure pursuit of a point ahead on the reference path
-        look = float(np.clip(0.5 * self.v + 3.0, 3.5, 12.0))
+        look = clamp(0.5 * self.v + 3.0, 3.5, 12.0)
         tx, ty = self.ref.xy(self.s_ref + look)
         alpha = wrap(np.arctan2(ty - self.y, tx - self.x) - self.heading)
         steer = float(np.arctan2(2.0 * WHEEL_BASE * np.sin(alpha), look))
-        steer = float(np.clip(steer, self.steer - STEER_RATE * dt, self.steer + STEER_RATE * dt))
-        return a, float(np.clip(steer, -MAX_STEER, MAX_STEER))
+        steer = clamp(steer, self.steer - STEER_RATE * dt, self.steer + STEER_RATE * dt)
+        return a, clamp(steer, -MAX_STEER, MAX_STEER)
 
     def step(self, a: float, steer: float, dt: float) -> None:
         """Kinematic bicycle at the rear axle (explicit Euler, speed never negative)."""

@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_left, bisect_right
+from functools import cached_property
+
 import numpy as np
 
 
 def wrap(theta):
     return np.arctan2(np.sin(theta), np.cos(theta))
+
+
+def clamp(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` for one number (the same value, without array overhead)."""
+    return float(min(max(x, lo), hi))
 
 
 class Polyline:
@@ -29,6 +38,12 @@ class Polyline:
     @property
     def length(self) -> float:
         return float(self.s[-1])
+
+    @cached_property
+    def _lists(self) -> tuple[list, list, list, list]:
+        """Arc lengths, points, vertex headings and segment lengths as Python lists, for scalar lookups
+        (``bisect`` gives ``np.searchsorted``'s index; the arithmetic is the same IEEE arithmetic)."""
+        return self.s.tolist(), self.points.tolist(), self.heading.tolist(), self.seg_len.tolist()
 
     @classmethod
     def resampled(cls, points: np.ndarray, step: float = 0.5) -> Polyline:
@@ -59,8 +74,9 @@ class Polyline:
         flat = q.reshape(-1, 2)
         lo, hi = 0, len(self.seg_len)
         if near is not None:
-            lo = max(int(np.searchsorted(self.s, near - window)) - 1, 0)
-            hi = min(int(np.searchsorted(self.s, near + window)) + 1, len(self.seg_len))
+            arc = self._lists[0]
+            lo = max(bisect_left(arc, near - window) - 1, 0)
+            hi = min(bisect_left(arc, near + window) + 1, len(self.seg_len))
         a = self.points[lo:hi]
         d = self.points[lo + 1 : hi + 1] - a
         seg2 = self.seg_len[lo:hi] ** 2
@@ -75,18 +91,39 @@ class Polyline:
         lateral = np.sign(cross) * np.sqrt(dist2[rows, k])
         return s.reshape(q.shape[:-1]), lateral.reshape(q.shape[:-1])
 
+    @cached_property
+    def _segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Segment vectors (x, y) and squared lengths, for ``project_point``."""
+        d = np.diff(self.points, axis=0)
+        return d[:, 0].copy(), d[:, 1].copy(), self.seg_len**2
+
+    def project_point(self, x: float, y: float, near: float | None = None, window: float = 15.0) -> tuple[float, float]:
+        """``project`` of one point (x, y), as floats: the same arithmetic without the batch axes."""
+        arc, _, _, seg_len = self._lists
+        lo, hi = 0, len(seg_len)
+        if near is not None:
+            lo = max(bisect_left(arc, near - window) - 1, 0)
+            hi = min(bisect_left(arc, near + window) + 1, len(seg_len))
+        dx, dy, seg2 = (v[lo:hi] for v in self._segments)
+        rx, ry = x - self.points[lo:hi, 0], y - self.points[lo:hi, 1]
+        t = np.minimum(np.maximum((rx * dx + ry * dy) / seg2, 0.0), 1.0)
+        ex, ey = rx - t * dx, ry - t * dy
+        dist2 = ex * ex + ey * ey
+        k = int(dist2.argmin())
+        s = arc[lo + k] + float(t[k]) * seg_len[lo + k]
+        cross = float(dx[k]) * float(ry[k]) - float(dy[k]) * float(rx[k])
+        side = 1.0 if cross > 0.0 else -1.0 if cross < 0.0 else 0.0
+        return s, side * math.sqrt(float(dist2[k]))
+
     def pose(self, s: float) -> tuple[float, float, float]:
         """``at`` for one arc length, without array overhead."""
-        s = min(max(float(s), 0.0), self.length)
-        k = min(int(np.searchsorted(self.s, s, side="right")) - 1, len(self.seg_len) - 1)
-        u = (s - self.s[k]) / self.seg_len[k]
-        p0, p1 = self.points[k], self.points[k + 1]
-        h = self.heading[k] + u * (self.heading[k + 1] - self.heading[k])
-        return (
-            float(p0[0] + u * (p1[0] - p0[0])),
-            float(p0[1] + u * (p1[1] - p0[1])),
-            float(np.arctan2(np.sin(h), np.cos(h))),
-        )
+        arc, points, heading, seg_len = self._lists
+        s = min(max(float(s), 0.0), arc[-1])
+        k = min(bisect_right(arc, s) - 1, len(seg_len) - 1)
+        u = (s - arc[k]) / seg_len[k]
+        (x0, y0), (x1, y1) = points[k], points[k + 1]
+        h = heading[k] + u * (heading[k + 1] - heading[k])
+        return x0 + u * (x1 - x0), y0 + u * (y1 - y0), float(np.arctan2(math.sin(h), math.cos(h)))
 
     def offset(self, d: float) -> Polyline:
         """The parallel curve ``d`` metres to the left (negative: right)."""

@@ -51,9 +51,8 @@ def simulate(ep: Episode) -> Trace:
         t = k * DT
         ego_rows[k] = (ego.x, ego.y, ego.heading, ego.v, ego.a, ego.steer, ego.yaw_rate)
         lanes[k] = ego.current_lane()
-        for i, agent in enumerate(ep.agents):
-            poses[k, i] = agent.pose()
-            speeds[k, i] = agent.v
+        poses[k] = [agent.pose() for agent in ep.agents]
+        speeds[k] = [agent.v for agent in ep.agents]
         if k == steps - 1:
             break
         occ = Occupancy()

@@ -8,11 +8,13 @@ they can still stop for, and start again after a reaction time once the way is c
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from walt.data.synth.polyline import Polyline
+from walt.data.synth.polyline import Polyline, clamp
 from walt.data.synth.roadmap import RoadMap
 
 STOP_MARGIN = 1.0  # metres between the front bumper and the stop line when stopped
@@ -34,7 +36,7 @@ class IDM:
         return max(self.a_max * (1.0 - (v / v0) ** self.delta), -b_free)
 
     def interaction(self, v: float, gap: float, dv: float) -> float:
-        s_star = self.s0 + max(0.0, v * self.headway + v * dv / (2.0 * np.sqrt(self.a_max * self.b)))
+        s_star = self.s0 + max(0.0, v * self.headway + v * dv / (2.0 * math.sqrt(self.a_max * self.b)))
         return -self.a_max * (s_star / max(gap, 0.1)) ** 2
 
 
@@ -63,12 +65,12 @@ class PathFollower:
             starts.append(acc)
             acc += road.lanes[lane].centerline.length
         self.lane_starts = np.array(starts)
+        self._starts = starts  # the same as a list, for bisect
         self.road = road
 
     def lane_at(self, s: float) -> tuple[int, float]:
-        k = int(np.searchsorted(self.lane_starts, s, side="right") - 1)
-        k = min(max(k, 0), len(self.lanes) - 1)
-        return self.lanes[k], s - self.lane_starts[k]
+        k = min(max(bisect_right(self._starts, s) - 1, 0), len(self.lanes) - 1)
+        return self.lanes[k], s - self._starts[k]
 
 
 @dataclass
@@ -109,9 +111,9 @@ def leader_gap(
 ) -> tuple[float, float]:
     """(bumper-to-bumper gap, leader speed) to the nearest vehicle ahead on the path (inf, 0 if none)."""
     best, speed = np.inf, 0.0
-    k0 = int(np.searchsorted(follower.lane_starts, s_center, side="right") - 1)
-    for k in range(max(k0, 0), len(follower.lanes)):
-        start = follower.lane_starts[k]
+    starts = follower._starts
+    for k in range(max(bisect_right(starts, s_center) - 1, 0), len(follower.lanes)):
+        start = starts[k]
         if start - s_center > LOOKAHEAD:
             break
         for s_lane, half, v, who in occ.by_lane.get(follower.lanes[k], ()):
@@ -121,7 +123,7 @@ def leader_gap(
             gap = ahead - half - half_length
             if gap < best:
                 best, speed = gap, v
-        if np.isfinite(best):
+        if math.isfinite(best):
             break
     return best, speed
 
@@ -155,9 +157,9 @@ def agent_accel(road: RoadMap, agent: Agent, t: float, occ: Occupancy, dt: float
     stop = light_gap(road, agent.follower, agent.s + agent.length / 2, agent.v, t, agent.yellow_go)
     if stop < gap:
         gap, v_lead = stop, 0.0
-    if np.isfinite(gap):
+    if math.isfinite(gap):
         a += agent.idm.interaction(agent.v, gap, agent.v - v_lead)
-    a = float(np.clip(a, -8.0, agent.idm.a_max))
+    a = clamp(a, -8.0, agent.idm.a_max)
     if agent.v < 0.05 and a > 0.0:  # standing: move off only after the reaction time
         agent.held += dt
         if agent.held < agent.reaction:
