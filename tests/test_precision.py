@@ -100,3 +100,25 @@ def test_the_precision_keys_every_training_stage(tmp_path):
         fp32 = make(str(tmp_path), _cfg(tmp_path, "experiment=walt", "trainer.precision=32-true"))
         bf16 = make(str(tmp_path), _cfg(tmp_path, "experiment=walt", "trainer.precision=bf16-mixed"))
         assert fp32.hash != bf16.hash and fp32.config["trainer"] == {"precision": "32-true"}
+
+
+def test_compiling_keeps_the_networks_checkpoint_keys_and_the_stage_key(tmp_path):
+    """``<stage>.compile`` compiles each task's network in place (compilation itself happens on the
+    first step, which ``experiments/benchmarks/training_precision.py --compile`` times): the state-dict
+    keys stay the eager ones, so its checkpoints load into an eager task, and the stage key is the same."""
+    from walt.stages.planner import build_planner, planner_entry
+    from walt.stages.tokenizer import build_task
+    from walt.utils.config import arguments
+
+    cfg = _cfg(tmp_path, "experiment=walt")
+    for task, network in (
+        (build_planner(cfg, 32, (8, 8), arguments(cfg.tokenizer.model)), "net"),
+        (build_task(cfg, teacher_channels=32), "tokenizer"),
+    ):
+        assert task.networks == (network,)
+        keys = list(task.state_dict())
+        assert getattr(task, network)._compiled_call_impl is None
+        task.compile_networks()
+        assert getattr(task, network)._compiled_call_impl is not None and list(task.state_dict()) == keys
+    on = planner_entry(str(tmp_path), _cfg(tmp_path, "experiment=walt", "planner.compile=true"))
+    assert on.hash == planner_entry(str(tmp_path), cfg).hash

@@ -27,6 +27,7 @@ optim:                      # walt.models.optim.OptimConfig
   warmup_steps: 200
   floor: 0.0
   decay_vectors: false      # no decay on biases, norms and the condition's positional embeddings
+compile: false              # torch.compile the network: not worth it on 2 CPU cores (training_precision_cpu.md)
 train:                      # the only place for Stage 2's epochs and batch size
   epochs: 20
   batch_size: 64            # global

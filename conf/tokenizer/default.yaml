@@ -33,6 +33,7 @@ optim:                      # walt.models.optim.OptimConfig
   warmup_steps: 0
   floor: 0.0
   decay_vectors: false      # no decay on biases, norms, the logit scale and positional embeddings
+compile: false              # torch.compile the network: not worth it on 2 CPU cores (training_precision_cpu.md)
 train:                      # the only place for Stage 1's epochs and batch size
   epochs: 30
   batch_size: 128           # global

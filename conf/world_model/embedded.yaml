@@ -20,6 +20,7 @@ optim:                      # walt.models.optim.OptimConfig
   warmup_steps: 50
   floor: 0.05
   decay_vectors: true       # decay every parameter
+compile: false              # torch.compile the network: not worth it on 2 CPU cores (training_precision_cpu.md)
 train:                      # the only place for the world model's epochs and batch size
   epochs: 4
   batch_size: 64

@@ -138,9 +138,11 @@ def time_steps(name: str, scale: str, device: str, precision: str, compiled: boo
 
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
+    t0 = time.perf_counter()
     for i in range(WARMUP):
         step(i)
     _sync(device)
+    warmup_s = time.perf_counter() - t0  # with --compile: compiling forward and backward
     times = []
     for i in range(steps):
         t0 = time.perf_counter()
@@ -150,7 +152,7 @@ def time_steps(name: str, scale: str, device: str, precision: str, compiled: boo
     with FlopCounterMode(display=False) as counter, _autocast(device, precision):
         loss_fn(0).backward()
     opt.zero_grad(set_to_none=True)
-    out = {"step_s": statistics.median(times), "batch": n, "flops": counter.get_total_flops()}
+    out = {"step_s": statistics.median(times), "warmup_s": warmup_s, "batch": n, "flops": counter.get_total_flops()}
     if device == "cuda":
         out["peak_gib"] = torch.cuda.max_memory_allocated() / 2**30
     return out
@@ -197,14 +199,16 @@ def main() -> None:
                 f"{base / step_s:.2f}x" if base else "–",
                 f"{flops / 1e9:.1f}",
                 f"{tflops:.3f}",
+                f"{rs[0]['warmup_s']:.1f}",
                 f"{rs[0].get('peak_gib', float('nan')):.2f}",
                 f"{100 * tflops / args.peak_tflops:.1f}%" if args.peak_tflops else "–",
             ]
             rows.append("| " + " | ".join(cells) + " |")
             print(rows[-1], flush=True)
     header = (
-        "| task | precision | step (ms) | samples/s | vs fp32 | GFLOP/step | TFLOP/s | peak GiB | MFU |\n"
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|"
+        "| task | precision | step (ms) | samples/s | vs fp32 | GFLOP/step | TFLOP/s | first 5 steps (s) "
+        "| peak GiB | MFU |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"
     )
     dev = torch.cuda.get_device_name() if args.device == "cuda" else describe()
     text = (
@@ -213,7 +217,9 @@ def main() -> None:
         f"Command: `python experiments/benchmarks/training_precision.py --device {args.device} --scale {args.scale} "
         f"--precision {' '.join(args.precision)}{' --compile' if args.compile else ''} --repeats {args.repeats} "
         f"--steps {args.steps}`\nMedian over {args.repeats} interleaved repeats of the median of {args.steps} steps "
-        "(after 5 warm-up steps); synthetic batches at the preset's global batch, no data loading.\n\n"
+        "(after 5 warm-up steps); synthetic batches at the preset's global batch, no data loading. "
+        "'first 5 steps': the warm-up of the first repeat (with compile: compiling forward and backward; "
+        "later repeats reuse inductor's on-disk cache).\n\n"
         f"{header}\n" + "\n".join(rows) + "\n"
     )
     print(text)

@@ -14,7 +14,6 @@ import logging
 import os
 import zipfile
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from walt.data.behavior import RULE_VERSION, label_behavior
 from walt.data.navsim import LogFormatError, LogReport, ReadPolicy, cut_log, parse_frames, read_log
 from walt.utils.hashing import config_hash
 from walt.utils.io import atomic_open, file_fingerprint
+from walt.utils.pool import process_pool
 
 logger = logging.getLogger(__name__)
 
@@ -161,7 +161,7 @@ class SceneIndex:
             jobs = [(str(p), scene_filter, policy) for p in todo]
             bar = tqdm(total=len(todo), desc=desc, unit="log", disable=not progress, leave=False)
             if workers > 0 and len(todo) > 1:
-                with ProcessPoolExecutor(max_workers=workers) as pool:
+                with process_pool(workers) as pool:
                     for p, result in zip(todo, pool.map(_index_log, jobs, chunksize=8), strict=True):
                         fresh[p.stem] = result
                         bar.update()

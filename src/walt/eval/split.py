@@ -12,7 +12,6 @@ import hashlib
 import json
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ from tqdm.auto import tqdm
 
 from walt.eval.scene import ScoringError, ScoringScene
 from walt.eval.score import add_extended_comfort, score_scenes
+from walt.utils.pool import process_pool
 
 BASELINES = ("human", "constant_velocity")
 CHUNK = 50  # scenes per worker task
@@ -102,9 +102,7 @@ def reference_chunk(args) -> dict:
 
 
 def _pool(workers: int):
-    import multiprocessing as mp
-
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    return process_pool(workers, spawn=True)
 
 
 def _run_chunks(fn, tasks: list, workers: int, desc: str, progress: bool, sizes: list[int]):

@@ -74,15 +74,21 @@ def fit_in_entry(
     build: Build,
     monitor: str | None = None,
     extra_callbacks: tuple = (),
+    compile: bool = False,
 ) -> Fitted | None:
     """Fit the task ``build`` returns for ``train.epochs`` epochs (validating every ``train.val_every``),
-    resuming from ``work/checkpoints/last.ckpt``; ``None`` on DDP ranks other than 0."""
+    resuming from ``work/checkpoints/last.ckpt``; ``None`` on DDP ranks other than 0. ``compile``:
+    train its networks under ``torch.compile`` (not part of a stage's key: compiled and eager steps
+    compute the same function, differing only in float rounding, as the reduction order across DDP
+    ranks does)."""
     import lightning as L
 
     from walt.tasks.callbacks import DestroyProcessGroupAtExit
 
     L.seed_everything(int(seed), workers=True)
     datamodule, task = build()
+    if compile:
+        task.compile_networks()
     logger_cfg = OmegaConf.select(cfg, "logger")
     logger = instantiate(logger_cfg, version=name) if logger_cfg else False
     trainer = instantiate(

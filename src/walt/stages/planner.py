@@ -124,7 +124,14 @@ def _train(cfg: DictConfig, work: Path) -> None:
 
     name = f"planner_{OmegaConf.select(cfg, 'experiment_name') or p.target}"
     fitted = fit_in_entry(
-        cfg, work, name=name, seed=int(cfg.seed), train=p.train, build=build, extra_callbacks=(PlanFigures(),)
+        cfg,
+        work,
+        name=name,
+        seed=int(cfg.seed),
+        train=p.train,
+        build=build,
+        extra_callbacks=(PlanFigures(),),
+        compile=bool(p.compile),
     )
     if fitted is None:
         return

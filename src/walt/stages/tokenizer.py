@@ -87,7 +87,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
         return datamodule, build_task(cfg, teacher)
 
     name = f"tokenizer_{t.objective}"
-    fitted = fit_in_entry(cfg, work, name=name, seed=int(cfg.seed), train=t.train, build=build)
+    fitted = fit_in_entry(cfg, work, name=name, seed=int(cfg.seed), train=t.train, build=build, compile=bool(t.compile))
     if fitted is None:
         return
     save_tokenizer(work / EXPORTS["tokenizer"], fitted.task.tokenizer, {"objective": t.objective})

@@ -95,7 +95,14 @@ def _train(cfg: DictConfig, bev_dir: Path, work: Path) -> None:
         return data, WorldModelTask(model=model_config(cfg), pos_weight=float(wm.pos_weight), optim=plain(wm.optim))
 
     fitted = fit_in_entry(
-        cfg, work, name="world_model", seed=int(wm.seed), train=wm.train, build=build, monitor="val/loss"
+        cfg,
+        work,
+        name="world_model",
+        seed=int(wm.seed),
+        train=wm.train,
+        build=build,
+        monitor="val/loss",
+        compile=bool(wm.compile),
     )
     if fitted is None:
         return

@@ -9,7 +9,16 @@ from walt.models.optim import OptimConfig, configure_optimizer
 
 
 class TrainingTask(L.LightningModule):
-    """A LightningModule whose ``hparams.optim`` holds an :class:`~walt.models.optim.OptimConfig`."""
+    """A LightningModule whose ``hparams.optim`` holds an :class:`~walt.models.optim.OptimConfig`;
+    ``networks`` names its trained network attributes (what ``<stage>.compile`` compiles)."""
+
+    networks: tuple[str, ...] = ()
+
+    def compile_networks(self) -> None:
+        """``torch.compile`` each network in place (``nn.Module.compile``: its state-dict keys and so
+        its checkpoints stay those of the eager module); compiled on the first step."""
+        for name in self.networks:
+            getattr(self, name).compile()
 
     def log_terms(self, prefix: str, terms: Terms, batch_size: int) -> None:
         """Loss terms and the total as global-batch means under DDP; stats as this rank computed them

@@ -36,6 +36,8 @@ class PlannerTask(TrainingTask):
     (``_target_`` and arguments); ``tokenizer``: the frozen Stage 1 tokenizer's config (the latent
     target's, or REPA-Traj's teacher); ``optim``: ``OptimConfig``."""
 
+    networks = ("net",)
+
     def __init__(
         self, target: str, model: dict, flow: dict, repa: dict, optim: dict, seed: int, tokenizer: dict | None = None
     ):

@@ -22,6 +22,8 @@ class TokenizerTask(TrainingTask):
     """``model``: the tokenizer's config (``_target_`` and arguments); ``loss``: the objective's
     weights and settings (``TokenizerObjective``'s keyword arguments); ``optim``: ``OptimConfig``."""
 
+    networks = ("tokenizer",)
+
     def __init__(
         self,
         model: dict,

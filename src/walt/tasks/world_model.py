@@ -14,6 +14,8 @@ class WorldModelTask(TrainingTask):
     """BCE on the future dynamic layers (+0.5 ... +2.0 s), positives weighted by ``pos_weight``; IoU
     per layer on val. ``model``: the world model's config (``_target_`` and arguments)."""
 
+    networks = ("net",)
+
     def __init__(self, model: dict, pos_weight: float, optim: dict):
         super().__init__()
         self.save_hyperparameters()

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from tqdm.auto import tqdm
 from walt.data.index import SceneIndex
 from walt.data.navsim import read_log
 from walt.utils.io import atomic_write_json
+from walt.utils.pool import process_pool
 from walt.world_model.bev import CHANNELS, FUTURE, Grid, MapLayers, Rasterizer
 
 BEV_VERSION = 1
@@ -66,7 +66,7 @@ def render_split(
         )
         rows.append(members)
     bar = tqdm(total=n, desc=f"BEV {split}", unit="scene", disable=not progress)
-    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    pool = process_pool(workers) if workers > 1 else None
     try:
         results = pool.map(_render_log, jobs, chunksize=8) if pool else map(_render_log, jobs)
         for members, (h, f) in zip(rows, results, strict=True):

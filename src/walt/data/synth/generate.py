@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from walt.data.synth.simulate import DT, Episode, Trace, simulate
 from walt.eval.metric_cache import write_metric_cache
 from walt.utils.io import atomic_write_json, atomic_write_text
 from walt.utils.keyed_random import keyed_permutation
+from walt.utils.pool import process_pool
 
 MAX_ATTEMPTS = 8
 PRE_ROLL = 1.0  # seconds simulated before a log's first frame
@@ -149,7 +149,7 @@ def generate(cfg: WorldConfig, root: str | Path) -> dict:
     bar = tqdm(total=len(jobs), desc="embedded world", unit="log", disable=not cfg.progress)
     logs = []
     if cfg.workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
+        with process_pool(cfg.workers) as pool:
             for stats in pool.map(_job, jobs, chunksize=4):
                 logs.append(stats)
                 bar.update()

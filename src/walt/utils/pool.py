@@ -1,0 +1,34 @@
+"""Worker processes for the data jobs (world generation, scene index, BEV rasters, references, scoring).
+
+On a small machine the processes of a pool are what shares the cores, so each worker runs with one
+thread: torch's intra-op pool and the BLAS/OpenMP pools numpy and scipy load are limited to 1 in
+the worker (``threadpoolctl``), where by default each would start one thread per core and the
+processes would oversubscribe the cores. The training stages do the opposite: one process, torch's
+intra-op threads on every core (torch's default), data loading in-process (``data.num_workers=0``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def one_thread() -> None:
+    """Limit this process to one compute thread (a pool initializer): the pools of libraries already
+    loaded through ``threadpoolctl`` and torch, those loaded later through the environment."""
+    from threadpoolctl import threadpool_limits
+
+    os.environ.update(dict.fromkeys(THREAD_VARIABLES, "1"))
+    threadpool_limits(1)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+def process_pool(workers: int, spawn: bool = False) -> ProcessPoolExecutor:
+    """``workers`` one-thread processes (``spawn``: fresh interpreters instead of forks)."""
+    context = mp.get_context("spawn") if spawn else None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=one_thread)
