@@ -405,3 +405,14 @@ def test_walt_synth_from_another_folder(tmp_path):
     assert summary["splits"]["train"]["scenes"] == 12 * 6 and summary["splits"]["val"]["logs"] == 6
     previews = list((tmp_path / "walt-outputs" / "logs" / "world").rglob("preview/*.png"))
     assert len(previews) == 2 and all(p.stat().st_size > 5000 for p in previews)
+
+
+def test_an_episode_without_other_vehicles_simulates():
+    from walt.data.synth.scenarios import TEMPLATES
+    from walt.data.synth.simulate import simulate
+
+    episode, _ = TEMPLATES["cruise"](np.random.default_rng(0), "agent")
+    episode.agents = []
+    trace = simulate(episode)
+    assert trace.agent_pose.shape == (len(trace.t), 0, 3) and trace.agent_v.shape == (len(trace.t), 0)
+    assert np.isfinite(trace.ego).all() and trace.ego[-1, 3] > 0.0  # it drives

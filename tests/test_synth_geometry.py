@@ -38,6 +38,16 @@ def test_project_point_equals_project(which):
         assert type(s) is float and type(lat) is float
 
 
+@pytest.mark.parametrize("which", range(4))
+def test_point_equals_xy(which):
+    line = _lines()[which]
+    rng = np.random.default_rng(which)
+    s = np.concatenate([rng.uniform(-1.0, line.length + 1.0, 2000), line.s, np.nextafter(line.s, np.inf)])
+    for v in s:
+        x, y = line.xy(v)
+        assert line.point(float(v)) == (float(x), float(y))
+
+
 def _pose_with_arrays(line: Polyline, s: float) -> tuple[float, float, float]:
     """``Polyline.pose`` as it was written with numpy scalars (searchsorted, array indexing, np.sin/cos)."""
     s = min(max(float(s), 0.0), line.length)

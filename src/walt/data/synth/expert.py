@@ -9,6 +9,7 @@ slowed for curvature, leaders, stop lines at red (and stoppable yellow) lights a
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -203,8 +204,9 @@ class Expert:
                 self.lc = None
 
         # longitudinal: curvature-limited desired speed, then leaders, lights and lane ends
-        ahead = (self.ref.s >= self.s_ref) & (self.ref.s <= self.s_ref + 100.0)
-        if ahead.any():
+        arc = self.ref.arc_list
+        ahead = slice(bisect_left(arc, self.s_ref), bisect_right(arc, self.s_ref + 100.0))  # the vertices within 100 m
+        if ahead.start < ahead.stop:
             reach = np.sqrt(self._v_curve[ahead] ** 2 + 2 * CURVE_DECEL * (self.ref.s[ahead] - self.s_ref))
             v_des = min(v_des, float(reach.min()))
         a = self.idm.free(self.v, v_des, 2.0)
@@ -237,7 +239,7 @@ class Expert:
 
         # lateral: pure pursuit of a point ahead on the reference path
         look = clamp(0.5 * self.v + 3.0, 3.5, 12.0)
-        tx, ty = self.ref.xy(self.s_ref + look)
+        tx, ty = self.ref.point(self.s_ref + look)
         alpha = wrap(np.arctan2(ty - self.y, tx - self.x) - self.heading)
         steer = float(np.arctan2(2.0 * WHEEL_BASE * np.sin(alpha), look))
         steer = clamp(steer, self.steer - STEER_RATE * dt, self.steer + STEER_RATE * dt)

@@ -55,6 +55,23 @@ class Polyline:
         s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length)
         return np.stack([np.interp(s, self.s, self.points[:, 0]), np.interp(s, self.s, self.points[:, 1])], -1)
 
+    @property
+    def arc_list(self) -> list[float]:
+        """The vertices' arc lengths as a list (for ``bisect``)."""
+        return self._lists[0]
+
+    def point(self, s: float) -> tuple[float, float]:
+        """``xy`` for one arc length, as floats: ``np.interp``'s arithmetic (the segment's slope times
+        the offset from its start, exact at vertices and the end) without array overhead."""
+        arc, points, _, _ = self._lists
+        s = min(max(float(s), 0.0), arc[-1])
+        j = bisect_right(arc, s) - 1
+        if j == len(arc) - 1 or arc[j] == s:
+            return tuple(points[j])
+        (x0, y0), (x1, y1) = points[j], points[j + 1]
+        ds = arc[j + 1] - arc[j]
+        return (x1 - x0) / ds * (s - arc[j]) + x0, (y1 - y0) / ds * (s - arc[j]) + y0
+
     def at(self, s) -> np.ndarray:
         """(..., 3) poses x, y, heading at arc length ``s`` (clamped to the ends)."""
         s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length)

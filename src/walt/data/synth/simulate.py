@@ -51,8 +51,9 @@ def simulate(ep: Episode) -> Trace:
         t = k * DT
         ego_rows[k] = (ego.x, ego.y, ego.heading, ego.v, ego.a, ego.steer, ego.yaw_rate)
         lanes[k] = ego.current_lane()
-        poses[k] = [agent.pose() for agent in ep.agents]
-        speeds[k] = [agent.v for agent in ep.agents]
+        if n:
+            poses[k] = [agent.pose() for agent in ep.agents]
+            speeds[k] = [agent.v for agent in ep.agents]
         if k == steps - 1:
             break
         occ = Occupancy()
