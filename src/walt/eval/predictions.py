@@ -25,3 +25,17 @@ def load_predictions(path: str | Path) -> dict[str, np.ndarray]:
             raise ValueError(f"{path}: scene {token}: expected finite (8, 3) poses, got shape {poses.shape}")
         out[str(token)] = poses
     return out
+
+
+def save_plans_npz(plans: dict[str, np.ndarray], path: str | Path) -> Path:
+    """The plans as navsim's environment reads them (``walt.navsim_agent.load_plans``): an ``.npz`` of
+    ``tokens`` (N,) str and ``poses`` (N, 8, 3) float64, sorted by token, no pickle; written atomically."""
+    from walt.utils.io import atomic_open
+
+    tokens = sorted(plans)
+    poses = np.stack([np.asarray(plans[t], dtype=np.float64) for t in tokens]) if tokens else np.zeros((0, 8, 3))
+    if poses.shape[1:] != (8, 3) or not np.isfinite(poses).all():
+        raise ValueError(f"{path}: plans must be finite (8, 3) poses, got {poses.shape[1:]}")
+    with atomic_open(path) as f:
+        np.savez(f, tokens=np.array(tokens, dtype=str), poses=poses)
+    return Path(path)
