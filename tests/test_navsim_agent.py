@@ -202,3 +202,22 @@ def test_against_the_real_devkit(tmp_path):
     if not target.exists():
         pytest.skip(f"copy {SOURCE} to {target} first (the README's step)")
     _run_check(tmp_path, None)
+
+
+def test_eval_export_without_the_devkit_writes_the_plans_for_navsims_environment(tmp_path, caplog):
+    from omegaconf import OmegaConf
+
+    from walt.stages.evaluate import export_submission
+    from walt.utils.io import atomic_write_pickle
+
+    plans = _plans(3, 0, "abc")
+    atomic_write_pickle(tmp_path / "plans.pkl", plans)
+    export = {"path": str(tmp_path / "sub.pkl"), "team_name": "T", "authors": ["A"], "email": "e", "institution": "i"}
+    cfg = OmegaConf.create(
+        {"eval": {"split": "test", "predictions": str(tmp_path / "plans.pkl"), "export": {**export, "country": "c"}}}
+    )
+    with caplog.at_level("WARNING"):
+        export_submission(cfg, None)
+    got = adapter.load_plans(str(tmp_path / "sub.plans.npz"))
+    assert got.keys() == plans.keys() and all(np.array_equal(got[t], plans[t]) for t in plans)
+    assert "walt_navsim_agent submission" in caplog.text

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from walt.eval.predictions import load_predictions
+from walt.eval.predictions import load_predictions, save_plans_npz
 from walt.eval.score import TABLE_COLUMNS
 from walt.experiments import TARGETS
 from walt.stages.reference import (
@@ -142,7 +142,9 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
     return entry
 
 
-def _export(cfg: DictConfig, entry: StageEntry) -> None:
+def export_submission(cfg: DictConfig, entry: StageEntry | None) -> None:
+    """navsim's submission pickle of the scored plans where the devkit imports, else the plans `.npz`
+    that walt/navsim_agent.py turns into one in navsim's environment."""
     from walt.eval.export import devkit_available, write_submission
 
     e = cfg.eval.export
@@ -151,13 +153,14 @@ def _export(cfg: DictConfig, entry: StageEntry) -> None:
         write_submission(plans, e.path, e.team_name, list(e.authors), e.email, e.institution, e.country)
         log.info("navsim submission: %s", e.path)
         return
-    plain = Path(str(e.path)).with_suffix(".plain.pkl")
-    atomic_write_pickle(plain, {k: v.astype(np.float32) for k, v in plans.items()})
+    plans_file = save_plans_npz(plans, Path(str(e.path)).with_suffix(".plans.npz"))
     log.warning(
-        "navsim's devkit is not importable here; wrote the plain predictions %s. Convert them where it is: "
-        "python -m walt.eval.export %s %s --team-name ... --authors ... --email ... --institution ... --country ...",
-        plain,
-        plain,
+        "navsim's devkit is not importable here; wrote the plans %s. In navsim's environment, with "
+        "walt/navsim_agent.py copied to navsim/agents/walt_navsim_agent.py (docs/evaluation.md): "
+        "python -m navsim.agents.walt_navsim_agent submission %s %s --version v2 --team-name ... --authors ... "
+        "--email ... --institution ... --country ...",
+        plans_file,
+        plans_file,
         e.path,
     )
 
@@ -192,7 +195,7 @@ def run_eval(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     for baseline in cfg.eval.baselines or []:
         entries[baseline] = score_agent(cfg, baseline, str(baseline), base_identity)
     if cfg.eval.export.path:
-        _export(cfg, entries[name])
+        export_submission(cfg, entries[name])
     out_dir = ctx.output_dir / "eval"
     out_dir.mkdir(parents=True, exist_ok=True)
     lines, result = [table_header(vs)], {}
