@@ -1,10 +1,15 @@
-"""``walt-cache``: ``walt-train stage=tokens`` under its own name; ``walt-cache verify DIR`` checks a store."""
+"""``walt-cache``: ``walt-train stage=tokens`` under its own name (``conf/cache.yaml``); ``walt-cache verify
+DIR`` checks a store."""
 
 from __future__ import annotations
 
 import sys
 
-from walt.cli.train import main as train_main
+import hydra
+from omegaconf import DictConfig
+
+from walt._conf import config_dir
+from walt.cli.train import run
 
 
 def main() -> None:
@@ -21,10 +26,12 @@ def main() -> None:
             sys.exit(f"walt-cache verify: {e}")
         print(f"{args[1]}: {len(store)} scenes, {len(store.manifest['shards'])} shards, every checksum matches")
         return
-    if not any(a.startswith("stage=") for a in args) and not any(a.startswith("-") for a in args):
-        args.insert(0, "stage=tokens")
-    sys.argv = [sys.argv[0], *args]
-    train_main()
+    encode()
+
+
+@hydra.main(version_base="1.3", config_path=config_dir(), config_name="cache")
+def encode(cfg: DictConfig) -> None:
+    run(cfg)
 
 
 if __name__ == "__main__":

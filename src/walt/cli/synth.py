@@ -1,18 +1,18 @@
-"""``walt-synth``: ``walt-train stage=world`` under its own name; ``preview=N`` renders N scenes."""
+"""``walt-synth``: ``walt-train stage=world`` under its own name (``conf/synth.yaml``); ``preview=N``
+renders N scenes."""
 
 from __future__ import annotations
 
-import sys
+import hydra
+from omegaconf import DictConfig
 
-from walt.cli.train import main as train_main
+from walt._conf import config_dir
+from walt.cli.train import run
 
 
-def main() -> None:
-    args = [f"world.{a}" if a.startswith("preview=") else a for a in sys.argv[1:]]
-    if not any(a.startswith("stage=") for a in args) and not any(a.startswith("-") for a in args):
-        args.insert(0, "stage=world")
-    sys.argv = [sys.argv[0], *args]
-    train_main()
+@hydra.main(version_base="1.3", config_path=config_dir(), config_name="synth")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
 
 
 if __name__ == "__main__":

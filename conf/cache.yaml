@@ -1,0 +1,28 @@
+# walt-cache: encode every scene into the token store (walt-train stage=tokens under its own name).
+defaults:
+  - train
+  - _self_
+
+stage: tokens
+
+hydra:
+  help:
+    app_name: walt-cache
+    header: |
+      walt-cache: encode every scene of every split with the frozen world model into the token store
+      (building the world, the BEV rasters and the world model first if they are not in the store).
+
+      Usage: walt-cache [scale=tiny|default|paper] [tokens.<key>=value ...]
+             walt-cache verify <token-store directory>     recompute and check every shard's sha256
+        tokens.dtype=float16|float32   stored precision (default float16)
+        tokens.pool=null|mean|avg4x4   store the grid as it is, its mean, or pooled to 4 x 4
+        tokens.batch_size=N            scenes per encoder batch
+      Example: walt-cache scale=tiny && walt-cache verify walt-outputs/store/tokens/<hash>
+    footer: |
+      The store lands in ${paths.store}/tokens/<hash>/ (docs/world.md); every walt-train override applies.
+    template: |
+      ${hydra.help.header}
+      == Config groups ==
+      $APP_CONFIG_GROUPS
+
+      ${hydra.help.footer}
