@@ -72,6 +72,14 @@ def test_bad_input_fails_with_a_clear_message(tmp_path, openscene_root):
     assert out.returncode != 0 and "log directory" in out.stderr and "does not exist" in out.stderr
 
 
+def test_a_bad_value_fails_at_start_up_in_one_line(tmp_path):
+    out = _run(["planner.train.epochs=two", "scale=tiny"], tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last == "walt-train: error: planner.train.epochs='two': expected an integer >= 1"
+    assert not (tmp_path / "walt-outputs" / "store").exists()  # no stage started
+
+
 @pytest.mark.slow
 def test_wheel_ships_its_configs(tmp_path):
     """Build the wheel, install it into a bare folder and run walt-train from there."""

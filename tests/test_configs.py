@@ -195,3 +195,41 @@ def test_the_world_models_shape_is_derived_from_the_rasteriser(tmp_path, scale):
         cfg.world_model.grid.size,
     )
     assert not {"in_channels", "out_channels", "raster"} & set(cfg.world_model.model)
+
+
+@pytest.mark.parametrize("scale", sorted(GROUPS["scale"]))
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_shipped_combination_passes_the_start_up_checks(tmp_path, scale, experiment):
+    from walt.stages.preflight import check
+
+    check(_compose(tmp_path, [f"scale={scale}", f"experiment={experiment}"]))
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("planner.train.epochs=two", "planner.train.epochs='two': expected an integer >= 1"),
+        ("tokenizer.train.epochs=-1", "tokenizer.train.epochs=-1: must be >= 1"),
+        ("planner.train.epochs=-1", "planner.train.epochs=-1: must be >= 1"),
+        ("world_model.train.batch_size=0", "world_model.train.batch_size=0: must be >= 1"),
+        ("planner.model.hidden=abc", "planner.model.hidden='abc': expected an integer >= 1"),
+        ("tokenizer.model.num_tokens=0", "tokenizer.model.num_tokens=0: must be >= 1"),
+        ("planner.model.mlp_ratio=x", "planner.model.mlp_ratio='x': expected a number"),
+        ("planner.model.qkv_bias=3", "planner.model.qkv_bias=3: expected true or false"),
+        ("planner.model.cond_pool=[4,0]", "planner.model.cond_pool=[4, 0]: expected a list of positive integers"),
+        ("eval.workers=-2", "eval.workers=-2: must be >= 0"),
+        ("seed=1.5", "seed=1.5: expected an integer >= 0"),
+    ],
+)
+def test_bad_values_fail_at_start_up_naming_the_key(tmp_path, override, message):
+    from walt.stages.preflight import ConfigError, check
+
+    with pytest.raises(ConfigError) as err:
+        check(_compose(tmp_path, ["scale=tiny", "experiment=walt", override]))
+    assert message in str(err.value)
+
+
+def test_zero_is_none_for_optional_blocks(tmp_path):
+    from walt.stages.preflight import check
+
+    check(_compose(tmp_path, ["scale=tiny", "experiment=walt", "planner.model.ego_channels=0"]))

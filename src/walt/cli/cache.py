@@ -9,7 +9,7 @@ import hydra
 from omegaconf import DictConfig
 
 from walt._conf import config_dir
-from walt.cli.train import run
+from walt.cli.train import one_line_errors, run
 
 
 def main() -> None:
@@ -31,7 +31,8 @@ def main() -> None:
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="cache")
 def encode(cfg: DictConfig) -> None:
-    run(cfg)
+    with one_line_errors("walt-cache"):
+        run(cfg)
 
 
 if __name__ == "__main__":

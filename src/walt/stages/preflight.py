@@ -2,18 +2,103 @@
 
 from __future__ import annotations
 
+import dataclasses
+import typing
+
 from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import OBJECTIVES, TARGETS, repa_problem
 from walt.stages.planner import uses_repa
+from walt.utils.config import ConfigError  # re-exported: where the checks raise it
+
+# counts that must be integers >= the minimum (when the config has them)
+COUNTS = {
+    **{
+        f"{stage}.train.{key}": 1
+        for stage in ("world_model", "tokenizer", "planner")
+        for key in ("epochs", "batch_size")
+    },
+    "planner.train.eval_batch_size": 1,
+    "planner.train.val_every": 1,
+    "planner.flow.sampling_steps": 1,
+    "tokens.batch_size": 1,
+    "eval.plan_batch_size": 1,
+    "eval.workers": 0,
+    "world.workers": 0,
+    "world_model.workers": 0,
+    "world_model.num_workers": 0,
+    "data.num_workers": 0,
+    "data.index_workers": 0,
+    "seed": 0,
+}
+ZERO_ALLOWED = {"ego_channels", "dual_blocks", "single_blocks"}  # model fields for which 0 means "none"
 
 
-class ConfigError(ValueError):
-    """A configuration that cannot work; the message says which keys and why."""
+def _models() -> dict:
+    from walt.models.planner import PlannerConfig
+    from walt.models.tokenizer import TokenizerConfig
+    from walt.world_model.model import WorldModelConfig
+
+    return {"tokenizer.model": TokenizerConfig, "planner.model": PlannerConfig, "world_model.model": WorldModelConfig}
+
+
+def _count_problem(key: str, value, least: int) -> str | None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        return f"{key}={value!r}: expected an integer >= {least}"
+    if value < least:
+        return f"{key}={value}: must be >= {least}"
+    return None
+
+
+def _field_problem(key: str, value, hint) -> str | None:
+    """A model field's value against its annotation (int, float, bool, str, tuples, Optional)."""
+    args = typing.get_args(hint)
+    if type(None) in args:
+        if value is None:
+            return None
+        hint = next(a for a in args if a is not type(None))
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        return None if isinstance(value, bool) else f"{key}={value!r}: expected true or false"
+    if hint is int:
+        return _count_problem(key, value, 0 if key.rsplit(".", 1)[-1] in ZERO_ALLOWED else 1)
+    if hint is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        return None if ok else f"{key}={value!r}: expected a number"
+    if origin is tuple:
+        seq = OmegaConf.to_object(value) if OmegaConf.is_config(value) else value
+        positive = isinstance(seq, list | tuple) and all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in seq
+        )
+        if not positive:
+            return f"{key}={value!r}: expected a list of positive integers"
+    return None
+
+
+def check_values(cfg: DictConfig) -> None:
+    """Counts and model fields of the right type and range, before any stage runs (a typo such as
+    ``planner.train.epochs=two`` fails here, not when the planner starts after hours of Stage 1)."""
+    problems = []
+    for key, least in COUNTS.items():
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None and (problem := _count_problem(key, value, least)):
+            problems.append(problem)
+    for section, cls in _models().items():
+        fields = OmegaConf.select(cfg, section, default=None)
+        if fields is None:
+            continue
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            value = fields.get(f.name) if f.name in fields else None
+            if f.name in fields and (problem := _field_problem(f"{section}.{f.name}", value, hints[f.name])):
+                problems.append(problem)
+    if problems:
+        raise ConfigError("; ".join(problems))
 
 
 def check(cfg: DictConfig) -> None:
-    """Raise :class:`ConfigError` for mismatched dimensions and impossible combinations."""
+    """Raise :class:`ConfigError` for values of the wrong type, mismatched dimensions and impossible combinations."""
+    check_values(cfg)
     tok = OmegaConf.select(cfg, "tokenizer.model")
     planner = OmegaConf.select(cfg, "planner")
     if tok is not None and tok.num_poses % tok.num_tokens:

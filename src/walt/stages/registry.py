@@ -20,6 +20,7 @@ from typing import Any
 from omegaconf import DictConfig
 
 from walt.stages.store import StageStore
+from walt.utils.config import ConfigError
 
 
 @dataclass
@@ -65,7 +66,7 @@ def register_stage(
 
 def get_stage(name: str) -> Stage:
     if name not in STAGES:
-        raise ValueError(f"unknown stage '{name}'; known stages: all, {', '.join(chain())}")
+        raise ConfigError(f"unknown stage '{name}'; known stages: all, {', '.join(chain())}")
     return STAGES[name]
 
 

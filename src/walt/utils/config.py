@@ -7,6 +7,10 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 
+class ConfigError(ValueError):
+    """A configuration that cannot work; the message says which keys and why."""
+
+
 def plain(node: Any) -> Any:
     """A config node as plain Python containers (resolved); anything else unchanged."""
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, (DictConfig, ListConfig)) else node
