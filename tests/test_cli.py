@@ -26,21 +26,30 @@ def test_help_from_another_folder(tmp_path):
     assert "scale: default, paper, tiny" in out.stdout
 
 
-@pytest.mark.parametrize(
-    "command, options",
-    [
-        ("walt-synth", ["preview=N", "world.seed=S", "Example: walt-synth"]),
-        ("walt-cache", ["walt-cache verify", "tokens.dtype", "Example: walt-cache"]),
-        ("walt-eval", ["predictions=FILE", "version=v1|v2|both", "Example: walt-eval"]),
-    ],
-)
-def test_every_cli_prints_its_own_help(tmp_path, command, options):
-    exe = shutil.which(command) or str(Path(sys.executable).parent / command)
-    out = subprocess.run([exe, "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith(f"{command}:") and "walt-train:" not in out.stdout
-    for option in options:
-        assert option in out.stdout, option
+HELP = {
+    "walt-synth": ["preview=N", "world.seed=S", "Example: walt-synth"],
+    "walt-cache": ["walt-cache verify", "tokens.dtype", "Example: walt-cache"],
+    "walt-eval": ["predictions=FILE", "version=v1|v2|both", "Example: walt-eval"],
+}
+
+
+def test_every_cli_prints_its_own_help(tmp_path):
+    procs = {  # side by side: each is a fresh interpreter importing torch and Hydra
+        command: subprocess.Popen(
+            [shutil.which(command) or str(Path(sys.executable).parent / command), "--help"],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for command in HELP
+    }
+    for command, proc in procs.items():
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+        assert out.startswith(f"{command}:") and "walt-train:" not in out
+        for option in HELP[command]:
+            assert option in out, (command, option)
 
 
 def test_stage_data_from_another_folder(tmp_path, openscene_root):

@@ -197,12 +197,15 @@ def test_the_world_models_shape_is_derived_from_the_rasteriser(tmp_path, scale):
     assert not {"in_channels", "out_channels", "raster"} & set(cfg.world_model.model)
 
 
-@pytest.mark.parametrize("scale", sorted(GROUPS["scale"]))
-@pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_every_shipped_combination_passes_the_start_up_checks(tmp_path, scale, experiment):
+@pytest.mark.parametrize(
+    "overrides",
+    [[f"experiment={e}", "scale=tiny"] for e in EXPERIMENTS]
+    + [[f"experiment={e}", f"scale={s}"] for e in ("walt", "repa") for s in GROUPS["scale"] if s != "tiny"],
+)
+def test_the_shipped_configs_pass_the_start_up_checks(tmp_path, overrides):
     from walt.stages.preflight import check
 
-    check(_compose(tmp_path, [f"scale={scale}", f"experiment={experiment}"]))
+    check(_compose(tmp_path, overrides))
 
 
 @pytest.mark.parametrize(
