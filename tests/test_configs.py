@@ -236,3 +236,18 @@ def test_zero_is_none_for_optional_blocks(tmp_path):
     from walt.stages.preflight import check
 
     check(_compose(tmp_path, ["scale=tiny", "experiment=walt", "planner.model.ego_channels=0"]))
+
+
+def test_navsim_logs_take_the_external_world_models_token_store(tmp_path):
+    from walt.stages.preflight import ConfigError, check
+
+    store = f"world_model.store={tmp_path}/s"
+    external = ["world_model=external", "world_model.name=mine", store, "world_model.config_hash=v1"]
+    cfg = _compose(tmp_path, ["data=navsim", "experiment=walt", *external])
+    assert (cfg.data.token_store, cfg.data.token_store_hash) == (f"{tmp_path}/s", "v1")
+    check(cfg)
+    check(_compose(tmp_path, ["data=navsim", "stage=data"]))  # the index and summary need no tokens
+    with pytest.raises(ConfigError, match="stage tokenizer needs world-model tokens.*world_model=external"):
+        check(_compose(tmp_path, ["data=navsim", "experiment=walt"]))
+    with pytest.raises(ConfigError, match="stage planner needs world-model tokens"):
+        check(_compose(tmp_path, ["data=navsim", "experiment=raw", "stage=planner"]))

@@ -18,8 +18,8 @@ splits:
     tokens: null
     frame_interval: 1
 index_dir: ${paths.store}/index
-token_store: null           # a token store of your world model (README "Using your own world model")
-token_store_hash: null
+token_store: ${walt_tokens:}    # world_model=external world_model.store=<dir>: your world model's token store
+token_store_hash: ${walt_world_model_hash:}   # the store must carry world_model.config_hash (when set)
 shuffle_tokens: false   # the blind control: each scene gets another scene's tokens (experiment=blind)
 eval_batch_size: null   # global val/test batch; null: the training stage's batch size
 num_workers: 0

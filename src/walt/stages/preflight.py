@@ -96,9 +96,29 @@ def check_values(cfg: DictConfig) -> None:
         raise ConfigError("; ".join(problems))
 
 
+NO_TOKENS = (
+    "needs world-model tokens, and the embedded world model has none for these logs: give your world "
+    "model's token store with world_model=external world_model.name=<name> world_model.store=<dir> "
+    "(docs/world.md, 'Using your own world model')"
+)
+
+
+def check_tokens(cfg: DictConfig) -> None:
+    """A planner or a WALT tokenizer in this run needs a token store (on NAVSIM logs: an external one)."""
+    from walt.stages import stage_plan
+
+    names = {s.name for s in stage_plan(cfg)}
+    needs = [n for n in ("tokenizer", "planner") if n in names]
+    if "tokenizer" in needs and OmegaConf.select(cfg, "tokenizer.objective") != "walt":
+        needs.remove("tokenizer")
+    if needs and OmegaConf.select(cfg, "data.token_store", default=None) is None:
+        raise ConfigError(f"stage {needs[0]} {NO_TOKENS}")
+
+
 def check(cfg: DictConfig) -> None:
     """Raise :class:`ConfigError` for values of the wrong type, mismatched dimensions and impossible combinations."""
     check_values(cfg)
+    check_tokens(cfg)
     tok = OmegaConf.select(cfg, "tokenizer.model")
     planner = OmegaConf.select(cfg, "planner")
     if tok is not None and tok.num_poses % tok.num_tokens:

@@ -24,17 +24,23 @@ def tokens_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     return StageStore(store_root).entry("tokens", key, {"world_model": world_model_entry(store_root, cfg).hash})
 
 
-def token_store_path(cfg: DictConfig) -> str:
-    """Where this run's tokens are: the embedded world model's store entry, or an external store."""
+def _embedded_tokens(cfg: DictConfig) -> bool:
+    """The embedded world model rasterises the embedded world's maps: on other logs it has no tokens."""
+    return cfg.world_model.kind != "external" and OmegaConf.select(cfg, "world.kind") == "embedded"
+
+
+def token_store_path(cfg: DictConfig) -> str | None:
+    """Where this run's tokens are: the embedded world model's store entry, an external store, or
+    ``None`` (NAVSIM logs without ``world_model=external``: the stages that need tokens say so)."""
     if cfg.world_model.kind == "external":
         return str(cfg.world_model.store)
-    return str(tokens_entry(cfg.paths.store, cfg).path)
+    return str(tokens_entry(cfg.paths.store, cfg).path) if _embedded_tokens(cfg) else None
 
 
 def token_store_hash(cfg: DictConfig) -> str | None:
     if cfg.world_model.kind == "external":
         return cfg.world_model.get("config_hash")
-    return world_model_entry(cfg.paths.store, cfg).hash
+    return world_model_entry(cfg.paths.store, cfg).hash if _embedded_tokens(cfg) else None
 
 
 def encode_splits(
