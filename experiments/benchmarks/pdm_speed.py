@@ -21,17 +21,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+from revisions import ROOT, one_thread_env, walt_sources
+
 HARNESS = ROOT / "experiments" / "pdm_exactness"
 NAVSIM = ROOT / "experiments" / "results" / "pdm_exactness" / "navsim_outputs.npz"
-ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")}
 
 CHILD = r"""
 import json, sys, time, importlib.util
@@ -65,7 +63,7 @@ print(json.dumps(out))
 
 
 def run_child(src: Path) -> dict:
-    env = os.environ | ONE_THREAD | {"PYTHONPATH": str(src)}
+    env = one_thread_env(src)
     harness = src.parent / "experiments" / "pdm_exactness" / "harness.py"
     if not harness.is_file():  # an old revision without the harness: use this checkout's (same inputs)
         harness = HARNESS / "harness.py"
@@ -89,21 +87,12 @@ def main() -> None:
     ap.add_argument("--navsim", type=Path, default=NAVSIM)
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
-    sources = {"walt (this checkout)": ROOT / "src"}
-    worktree = None
-    if args.against:
-        worktree = Path(tempfile.mkdtemp(prefix="walt-against-"))
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(worktree), args.against], check=True)
-        sources[f"walt {args.against}"] = worktree / "src"
-    try:
+    with walt_sources(args.against) as sources:
         runs = {name: [] for name in sources}
-        for _ in range(args.repeats):
+        for _ in range(args.repeats):  # interleaved: every revision sees the same machine load
             for name, src in sources.items():
                 runs[name].append(run_child(src))
                 print(name, runs[name][-1], flush=True)
-    finally:
-        if worktree is not None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(worktree)], check=False)
     navsim = navsim_times(args.navsim)
     med = {name: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for name, rs in runs.items()}
     lines = [

@@ -15,15 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")}
+from revisions import one_thread_env, walt_sources
 
 CHILD = r"""
 import hashlib, json, sys, tempfile, time
@@ -48,8 +45,8 @@ print(json.dumps({"seconds_per_log": seconds / len(jobs), "logs": len(jobs), "sh
 
 
 def run_child(src: Path, logs: int) -> dict:
-    env = {**os.environ, **ONE_THREAD, "PYTHONPATH": str(src)}
-    res = subprocess.run([sys.executable, "-c", CHILD, str(logs)], env=env, capture_output=True, text=True)
+    cmd = [sys.executable, "-c", CHILD, str(logs)]
+    res = subprocess.run(cmd, env=one_thread_env(src), capture_output=True, text=True)
     if res.returncode:
         raise SystemExit(f"world generation failed with {src}:\n{res.stderr[-3000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -62,21 +59,12 @@ def main() -> None:
     ap.add_argument("--against", help="a git revision to time too (e.g. HEAD~3)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
-    sources = {"walt (this tree)": ROOT / "src"}
-    worktree = None
-    if args.against:
-        worktree = Path(tempfile.mkdtemp(prefix="walt-against-"))
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(worktree), args.against], check=True)
-        sources[f"walt {args.against}"] = worktree / "src"
-    try:
+    with walt_sources(args.against) as sources:
         runs = {name: [] for name in sources}
         for _ in range(args.repeats):  # interleaved: both see the same machine load
             for name, src in sources.items():
                 runs[name].append(run_child(src, args.logs))
                 print(name, runs[name][-1], flush=True)
-    finally:
-        if worktree is not None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(worktree)], check=False)
     digests = {r["sha256"] for rs in runs.values() for r in rs}
     medians = {name: statistics.median(r["seconds_per_log"] for r in rs) for name, rs in runs.items()}
     base = medians.get(f"walt {args.against}") if args.against else None
