@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from walt.data import WaltDataModule, collate_scenes
+from walt.data.token_store import TokenStoreError
 from walt.data.tokens import ArrayTokenSource
 
 from conftest import N_FRAMES, TRAIN_LOGS
@@ -94,9 +95,11 @@ def test_world_model_tokens(split_specs, datamodule):
     want = np.stack([values[np.flatnonzero(tokens == t)[0]] for t in batch["scene_token"]])
     assert batch["wm_tokens"].shape == (2, 6, 4) and batch["wm_tokens"].dtype == torch.float16
     np.testing.assert_array_equal(batch["wm_tokens"].numpy(), want)
-    partial = ArrayTokenSource(tokens[:-1], values[:-1])
-    with pytest.raises(KeyError, match=f"scene {tokens[-1]}: no world-model tokens"):
+    partial = ArrayTokenSource(tokens[:-3], values[:-3])  # the last three test scenes have no tokens
+    n_test = len(datamodule.datasets["test"])
+    with pytest.raises(TokenStoreError, match=f"3 of the {n_test} test scenes have no world-model tokens") as err:
         WaltDataModule(split_specs, token_source=partial, progress=False).setup()
+    assert f"e.g. {', '.join(tokens[-3:])})" in str(err.value)
 
 
 def test_global_batch_is_split_across_ranks(split_specs, datamodule):

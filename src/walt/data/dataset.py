@@ -34,6 +34,28 @@ def derangement(n: int, seed: int, *keys: int | str) -> np.ndarray:
     return out
 
 
+def token_rows(source: TokenSource, tokens: np.ndarray, split: str) -> np.ndarray:
+    """The token-source rows of a split's scenes; every scene must have tokens, or a ``TokenStoreError``
+    says how many do not, names the first few and the store (when the data module is set up, before
+    any training step)."""
+    try:
+        return source.rows(tokens)
+    except KeyError:
+        from walt.data.token_store import TokenStoreError
+
+        missing = []
+        for t in tokens.tolist():
+            try:
+                source.rows([t])
+            except KeyError:
+                missing.append(t)
+        where = getattr(source, "root", "the token source")
+        raise TokenStoreError(
+            f"{where}: {len(missing)} of the {len(tokens)} {split} scenes have no world-model tokens "
+            f"(e.g. {', '.join(missing[:3])}); encode every scene of every split into the store"
+        ) from None
+
+
 class SceneDataset(Dataset):
     """Samples of one split (the sample dict of the design's data contract).
 
@@ -52,7 +74,7 @@ class SceneDataset(Dataset):
         self.split = split
         self.token_source = token_source
         self._log_names = index.log_names
-        self._token_rows = token_source.rows(index.tokens) if token_source is not None else None
+        self._token_rows = token_rows(token_source, index.tokens, split) if token_source is not None else None
         if token_shuffle_seed is not None and self._token_rows is not None:
             # the blind control: every scene gets the world-model tokens of another scene of the split
             self._token_rows = self._token_rows[derangement(len(self), token_shuffle_seed, split)]
