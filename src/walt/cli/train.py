@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import sys
 import time
 from collections.abc import Iterator
@@ -114,8 +115,6 @@ def user_errors() -> tuple[type[BaseException], ...]:
 def one_line_errors(app: str) -> Iterator[None]:
     """A user's error ends the command with one line on stderr and exit code 2, not a traceback
     (``HYDRA_FULL_ERROR=1`` shows it); anything else is a bug and keeps its traceback."""
-    import os
-
     try:
         yield
     except user_errors() as err:

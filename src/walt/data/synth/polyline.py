@@ -89,11 +89,7 @@ class Polyline:
         """
         q = np.asarray(xy, dtype=np.float64)
         flat = q.reshape(-1, 2)
-        lo, hi = 0, len(self.seg_len)
-        if near is not None:
-            arc = self._lists[0]
-            lo = max(bisect_left(arc, near - window) - 1, 0)
-            hi = min(bisect_left(arc, near + window) + 1, len(self.seg_len))
+        lo, hi = self._window(near, window)
         a = self.points[lo:hi]
         d = self.points[lo + 1 : hi + 1] - a
         seg2 = self.seg_len[lo:hi] ** 2
@@ -108,6 +104,13 @@ class Polyline:
         lateral = np.sign(cross) * np.sqrt(dist2[rows, k])
         return s.reshape(q.shape[:-1]), lateral.reshape(q.shape[:-1])
 
+    def _window(self, near: float | None, window: float) -> tuple[int, int]:
+        """The segments ``project`` searches: all, or those within ``window`` metres of arc length ``near``."""
+        arc = self._lists[0]
+        if near is None:
+            return 0, len(arc) - 1
+        return max(bisect_left(arc, near - window) - 1, 0), min(bisect_left(arc, near + window) + 1, len(arc) - 1)
+
     @cached_property
     def _segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Segment vectors (x, y) and squared lengths, for ``project_point``."""
@@ -117,10 +120,7 @@ class Polyline:
     def project_point(self, x: float, y: float, near: float | None = None, window: float = 15.0) -> tuple[float, float]:
         """``project`` of one point (x, y), as floats: the same arithmetic without the batch axes."""
         arc, _, _, seg_len = self._lists
-        lo, hi = 0, len(seg_len)
-        if near is not None:
-            lo = max(bisect_left(arc, near - window) - 1, 0)
-            hi = min(bisect_left(arc, near + window) + 1, len(seg_len))
+        lo, hi = self._window(near, window)
         dx, dy, seg2 = (v[lo:hi] for v in self._segments)
         rx, ry = x - self.points[lo:hi, 0], y - self.points[lo:hi, 1]
         t = np.minimum(np.maximum((rx * dx + ry * dy) / seg2, 0.0), 1.0)
