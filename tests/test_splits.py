@@ -88,3 +88,14 @@ def test_problems_are_logged_when_a_split_is_built(tmp_path, caplog):
     split = _split("test", {"logs_dir": str(tmp_path / "logs")})
     assert split.log_names == ["ok", "short"] and len(split.index) == 7
     assert "split 'test': 1 short log(s) without scenes" in caplog.text
+
+
+def test_a_split_can_cut_its_own_number_of_future_frames(split_specs):
+    test = split_specs["test"]
+    ten, eight = _split("test", test), _split("test", test | {"num_future_frames": 8})
+    logs = len(ten.log_names)  # a 40-frame log: 40 - 14 + 1 windows of 4 + 10 frames, 2 more of 4 + 8
+    assert len(ten.index) == logs * 27 and len(eight.index) == logs * 29
+    assert set(ten.index.tokens) < set(eight.index.tokens) and eight.index.arrays["future"].shape[1] == 8
+    dm = WaltDataModule(split_specs | {"test": test | {"num_future_frames": 8}}, progress=False)
+    dm.setup()  # the other splits keep the data module's 10
+    assert dm.dataset("train").index.arrays["future"].shape[1] == 10 and len(dm.dataset("test")) == logs * 29

@@ -17,6 +17,7 @@ splits:
     logs: null
     tokens: null
     frame_interval: 1
+    num_future_frames: null   # this split only (null: num_future_frames below); navsim's two-stage splits: 8
 index_dir: ${paths.store}/index
 token_store: ${walt_tokens:}    # world_model=external world_model.store=<dir>: your world model's token store
 token_store_hash: ${walt_world_model_hash:}   # the store must carry world_model.config_hash (when set)

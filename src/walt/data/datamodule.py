@@ -158,6 +158,10 @@ class WaltDataModule(L.LightningDataModule):
             raise ValueError(f"{what}={global_batch} is not divisible by the {world} ranks")
         return int(global_batch) // world
 
+    def has_split(self, split: str) -> bool:
+        """Whether ``split`` is configured (real logs may come without a val split)."""
+        return split in self.specs
+
     def dataset(self, split: str) -> SceneDataset:
         if split not in self.datasets:
             configured = sorted(self.datasets) or "none yet: call setup()"

@@ -30,13 +30,15 @@ class SplitSpec:
     ``logs`` and ``tokens`` are lists or paths to a file: ``.txt`` (one name per line, ``#``
     comments) or ``.yaml``/``.json`` (a list, or navsim's scene-filter keys ``log_names``/``tokens``).
     ``logs=None`` takes every ``*.pkl`` in ``logs_dir``; with ``tokens`` set and ``logs=None`` the
-    split's logs are those its tokens come from.
+    split's logs are those its tokens come from. ``num_future_frames`` overrides the data module's
+    for this split only (navsim cuts its two-stage test splits with 8 future frames instead of 10).
     """
 
     logs_dir: str
     logs: list[str] | str | None = None
     tokens: list[str] | str | None = None
     frame_interval: int | None = 1
+    num_future_frames: int | None = None
 
 
 @dataclass
@@ -105,9 +107,8 @@ def build_split(
     progress: bool = True,
 ) -> Split:
     """Index a split's logs and narrow it to its tokens, checking that every token was found."""
-    sf = SceneFilter(
-        scene_filter.num_history_frames, scene_filter.num_future_frames, spec.frame_interval, scene_filter.has_route
-    )
+    future = scene_filter.num_future_frames if spec.num_future_frames is None else int(spec.num_future_frames)
+    sf = SceneFilter(scene_filter.num_history_frames, future, spec.frame_interval, scene_filter.has_route)
     paths = resolve_log_paths(spec, name)
     index = SceneIndex.build(paths, sf, policy, index_dir, workers, progress, desc=f"indexing {name} logs")
     dup = _duplicates(index.tokens)

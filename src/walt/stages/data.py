@@ -27,6 +27,28 @@ SCENE_KEYS = (
     "skip_irregular",
     "spacing_tolerance_s",
 )
+TRAINING_SPLITS = ("train", "val")  # what Stage 1 and Stage 2 train and select on
+
+
+def training_data_key(cfg: DictConfig, *extra: str) -> dict[str, Any]:
+    """The data config that decides a training stage's scenes: ``SCENE_KEYS`` with only the train and
+    val splits (the test split is planned and scored later, so replacing it — navtest, a private test
+    set — reuses the trained stages), plus the ``extra`` keys named."""
+    data = OmegaConf.to_container(cfg.data, resolve=True)
+    key = {k: data[k] for k in (*SCENE_KEYS, *extra)}
+    key["splits"] = {name: data["splits"].get(name) for name in TRAINING_SPLITS}
+    return key
+
+
+def training_datamodule(cfg: DictConfig, **overrides: Any):
+    """The data module a training stage fits on: ``cfg.data`` with its train and val splits only."""
+    return instantiate(cfg.data, splits=only_splits(cfg, *TRAINING_SPLITS), **overrides)
+
+
+def only_splits(cfg: DictConfig, *names: str) -> dict[str, Any]:
+    """``data.splits`` with every split but ``names`` set to ``None`` (an ``instantiate`` override merges
+    into the config's mapping, so the others must be named to be left out)."""
+    return {name: (spec if name in names else None) for name, spec in cfg.data.splits.items()}
 
 
 @register_stage("data", help="index the logs of every split and summarise them", after=("world",))

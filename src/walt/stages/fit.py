@@ -20,6 +20,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from walt.stages.store import BEST_CHECKPOINT, CHECKPOINTS, LAST_CHECKPOINT, METRICS, StageEntry, secondary_rank
+from walt.utils.config import ConfigError
 from walt.utils.io import atomic_write_json
 
 
@@ -87,6 +88,9 @@ def fit_in_entry(
 
     L.seed_everything(int(seed), workers=True)
     datamodule, task = build()
+    validates = datamodule.has_split("val")  # real logs may come without a val split (navtrain alone)
+    if monitor and not validates:
+        raise ConfigError(f"{name} selects its checkpoint on the val split: configure data.splits.val")
     if compile:
         task.compile_networks()
     logger_cfg = OmegaConf.select(cfg, "logger")
@@ -95,6 +99,7 @@ def fit_in_entry(
         cfg.trainer,
         max_epochs=int(train["epochs"]),
         check_val_every_n_epoch=int(train.get("val_every", 1)),
+        **({} if validates else {"limit_val_batches": 0}),
         default_root_dir=str(work),
         logger=logger,
         callbacks=[*callbacks(cfg, work, monitor), *extra_callbacks, DestroyProcessGroupAtExit()],

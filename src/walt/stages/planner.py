@@ -7,11 +7,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import EXPERIMENTS, TARGETS, repa_problem
-from walt.stages.data import SCENE_KEYS
+from walt.stages.data import training_data_key, training_datamodule
 from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import PREDICTIONS, StageEntry, StageStore
@@ -55,7 +54,6 @@ def planner_key(cfg: DictConfig) -> tuple[dict, dict]:
             f"experiment {name!r} has no Stage 2 planner (planner.target={p.target!r}); "
             f"choose one of experiment={', '.join(EXPERIMENTS)}"
         )
-    data = plain(cfg.data)
     key = {
         "target": p.target,
         "model": plain(p.model),
@@ -64,7 +62,7 @@ def planner_key(cfg: DictConfig) -> tuple[dict, dict]:
         "train": plain(p.train),
         "seed": int(cfg.seed),
         "trainer": numerics(cfg),
-        "data": {k: data[k] for k in (*SCENE_KEYS, "shuffle_tokens")},
+        "data": training_data_key(cfg, "shuffle_tokens"),
     }
     if uses_repa(cfg):
         key["repa"] = plain(p.repa)
@@ -111,7 +109,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
         raise FileNotFoundError(f"Stage 1 tokenizer {tok_path} is missing: run walt-train stage=tokenizer first")
 
     def build():
-        datamodule = instantiate(cfg.data, batch_size=int(p.train.batch_size))
+        datamodule = training_datamodule(cfg, batch_size=int(p.train.batch_size))
         datamodule.setup()  # here, so the main process knows the splits (spawned DDP ranks get a copy)
         if datamodule.token_source is None:
             raise ValueError("the planner is conditioned on world-model tokens: data.token_store is not set")

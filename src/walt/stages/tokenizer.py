@@ -6,11 +6,10 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import OBJECTIVES
-from walt.stages.data import SCENE_KEYS
+from walt.stages.data import training_data_key, training_datamodule
 from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
@@ -29,7 +28,6 @@ def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
             f"experiment {name!r} has no Stage 1 tokenizer (tokenizer.objective={objective!r}); "
             f"Stage 1 runs for experiments ae, walt, jepa (and repa, which reuses jepa's)"
         )
-    data = plain(cfg.data)
     key = {
         "objective": objective,
         "model": plain(t.model),
@@ -38,12 +36,12 @@ def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
         "train": plain(t.train),
         "seed": int(cfg.seed),
         "trainer": numerics(cfg),
-        "data": {k: data[k] for k in SCENE_KEYS},
+        "data": training_data_key(cfg),
     }
     inputs = {}
     if objective == "walt":
         key |= {"lambda_align": t.lambda_align, "align": plain(t.align)}
-        inputs["world_model"] = str(data["token_store_hash"])
+        inputs["world_model"] = str(OmegaConf.select(cfg, "data.token_store_hash"))
     if objective == "jepa":
         key["jepa"] = plain(t.jepa)
     return key, inputs
@@ -81,7 +79,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
         overrides = {"batch_size": int(t.train.batch_size)}
         if not needs_tokens:
             overrides |= {"token_store": None, "token_store_hash": None}
-        datamodule = instantiate(cfg.data, **overrides)
+        datamodule = training_datamodule(cfg, **overrides)
         datamodule.setup()  # here, so the main process knows the splits (spawned DDP ranks get a copy)
         teacher = int(datamodule.token_source.token_shape[-1]) if needs_tokens else None
         return datamodule, build_task(cfg, teacher)
@@ -92,7 +90,8 @@ def _train(cfg: DictConfig, work: Path) -> None:
         return
     save_tokenizer(work / EXPORTS["tokenizer"], fitted.task.tokenizer, {"objective": t.objective})
     trainer = fitted.trainer
-    if "val/ade" not in trainer.callback_metrics:  # resumed after the last epoch: nothing ran, so validate it
+    validates = fitted.datamodule.has_split("val")
+    if validates and "val/ade" not in trainer.callback_metrics:  # resumed after the last epoch: validate it
         trainer.validate(fitted.task, fitted.datamodule)
     write_metrics(
         fitted,

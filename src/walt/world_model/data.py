@@ -49,6 +49,9 @@ class BevDataModule(L.LightningDataModule):
         self.train_set, self.val_set = BevDataset(train), BevDataset(val)
         self.batch_size, self.seed, self.num_workers = int(batch_size), int(seed), int(num_workers)
 
+    def has_split(self, split: str) -> bool:
+        return split in ("train", "val")
+
     def dataset(self, split: str) -> BevDataset:
         """The train or val split (the interface ``walt.stages.fit`` reads, as ``WaltDataModule``'s)."""
         return {"train": self.train_set, "val": self.val_set}[split]
