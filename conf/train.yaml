@@ -8,6 +8,7 @@ defaults:
   - tokens: default
   - tokenizer: default
   - planner: default
+  - plan: default
   - eval: default
   - data: embedded
   - trainer: cpu

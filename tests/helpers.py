@@ -1,14 +1,16 @@
-"""Builders of small NAVSIM-format logs with known contents, shared by the tests."""
+"""Builders of small NAVSIM-format logs with known contents and stand-ins of navsim's classes, shared by the tests."""
 
 from __future__ import annotations
 
 import shutil
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
 
+import walt.navsim_agent
 from walt.data.navsim import write_log
 from walt.data.navsim.frames import make_frame, make_token, toy_drive_frames
 
@@ -61,3 +63,65 @@ def walt_train(root: Path, *args: str, timeout: int = 600) -> None:
     cmd = [exe, *args, "stage=all", "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
     out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stderr[-3000:]
+
+
+STAND_INS = {
+    "nuplan/planning/simulation/trajectory/trajectory_sampling.py": """
+        class TrajectorySampling:
+            def __init__(self, num_poses=None, time_horizon=None, interval_length=None):
+                self.interval_length = interval_length
+                self.time_horizon = time_horizon
+                self.num_poses = num_poses if num_poses is not None else int(round(time_horizon / interval_length))
+    """,
+    "navsim/common/dataclasses.py": """
+        from dataclasses import dataclass
+        import numpy as np
+        from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
+
+        @dataclass
+        class Trajectory:
+            poses: np.ndarray
+            trajectory_sampling: TrajectorySampling = None
+
+            def __post_init__(self):
+                assert self.poses.ndim == 2 and self.poses.shape[1] == 3
+                assert self.poses.shape[0] == self.trajectory_sampling.num_poses
+
+        class SensorConfig:
+            @classmethod
+            def build_no_sensors(cls):
+                return cls()
+    """,
+    "navsim/agents/abstract_agent.py": """
+        class AbstractAgent:
+            def __init__(self, trajectory_sampling, requires_scene=False):
+                self.requires_scene = requires_scene
+                self._trajectory_sampling = trajectory_sampling
+    """,
+}
+V1_AGENT = """
+    class AbstractAgent:
+        def __init__(self, requires_scene=False):
+            self.requires_scene = requires_scene
+"""
+
+
+def navsim_stand_ins(tmp_path: Path, v1: bool = False) -> Path:
+    """A folder for PYTHONPATH with minimal stand-ins of navsim's and nuPlan's classes (v2 or v1.1 agent
+    constructor) and walt/navsim_agent.py copied to navsim/agents/walt_navsim_agent.py, as the docs say."""
+    root = tmp_path / ("navsim_v1" if v1 else "navsim_v2")
+    files = dict(STAND_INS)
+    if v1:
+        files["navsim/agents/abstract_agent.py"] = V1_AGENT
+    for rel, text in files.items():
+        path = root / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(textwrap.dedent(text))
+    for folder in {p.parent for p in root.rglob("*.py")} | {root / "nuplan" / "planning"}:
+        while folder != root:
+            (folder / "__init__.py").touch()
+            folder = folder.parent
+    shutil.copy(
+        walt.navsim_agent.__file__, root / "navsim" / "agents" / "walt_navsim_agent.py"
+    )  # as the README copies it
+    return root

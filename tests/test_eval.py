@@ -330,7 +330,7 @@ def test_export_needs_navsims_devkit(tmp_path):
     if devkit_available():
         pytest.skip("navsim's devkit is installed: the round trip below covers it")
     with pytest.raises(ImportError, match="not the PyPI package"):
-        write_submission(plans, tmp_path / "sub.pkl", "team", ["a"], "e", "i", "c")
+        write_submission(plans, tmp_path / "sub.pkl", "v2", "team", ["a"], "e", "i", "c")
 
 
 def test_submission_round_trip(tmp_path):
@@ -342,7 +342,7 @@ def test_submission_round_trip(tmp_path):
     from walt.eval.export import write_submission
 
     poses = np.stack([np.arange(1, 9) * 2.0, np.zeros(8), np.zeros(8)], -1).astype(np.float32)
-    path = write_submission({"tok": poses}, tmp_path / "sub.pkl", "team", ["a", "b"], "e@x", "inst", "here")
+    path = write_submission({"tok": poses}, tmp_path / "sub.pkl", "v2", "team", ["a", "b"], "e@x", "inst", "here")
     sub = pickle.loads(path.read_bytes())
     assert sub["team_name"] == "team" and sub["country / region"] == "here"
     traj = sub["first_stage_predictions"][0]["tok"]

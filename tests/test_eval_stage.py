@@ -76,21 +76,28 @@ def test_the_chain_scores_the_planner_and_the_baselines(raw_run):
 
 @pytest.mark.slow
 def test_walt_eval_scores_a_predictions_file_like_the_stage(raw_run, tmp_path):
+    from walt.eval.predictions import load_predictions
+    from walt.stages.plan import PLANS, plan_entry
+
     (entry,) = _summaries(raw_run)["raw"]
     stage = json.loads((entry / "summary.json").read_text())
-    plans = pickle.loads((entry / "predictions" / "test.pkl").read_bytes())
+    npz = plan_entry(_cfg(raw_run, "experiment=raw"), "test").file(PLANS)  # the plans the stage scored
+    plans = load_predictions(npz)
     path = tmp_path / "mine.pkl"
     path.write_bytes(pickle.dumps(plans))
-    cmd = [WALT_EVAL, f"predictions={path}", "version=v1", "scale=tiny", "eval.baselines=[]", "eval.progress=false"]
-    out = subprocess.run(cmd, cwd=raw_run, capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-    (mine,) = _summaries(raw_run)["mine"]
-    summary = json.loads((mine / "summary.json").read_text())
-    assert "v2_epdms" not in summary and summary["v1_pdms"] == pytest.approx(stage["v1_pdms"])
+    shutil.copyfile(npz, tmp_path / "theirs.npz")
+    for name, file in (("mine", path), ("theirs", tmp_path / "theirs.npz")):  # a pickle and a plans .npz
+        cmd = [WALT_EVAL, f"predictions={file}", "version=v1", "scale=tiny", "eval.baselines=[]", "eval.progress=false"]
+        out = subprocess.run(cmd, cwd=raw_run, capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-3000:]
+        (mine,) = _summaries(raw_run)[name]
+        summary = json.loads((mine / "summary.json").read_text())
+        assert "v2_epdms" not in summary and summary["v1_pdms"] == pytest.approx(stage["v1_pdms"])
     # a bad plan is refused with the file and the scene token
     token = next(iter(plans))
     plans[token] = np.zeros((7, 3), dtype=np.float32)
     path.write_bytes(pickle.dumps(plans))
+    cmd[1] = f"predictions={path}"
     out = subprocess.run(cmd, cwd=raw_run, capture_output=True, text=True, timeout=600)
     assert out.returncode != 0 and "mine.pkl" in out.stderr and token in out.stderr and "(8, 3)" in out.stderr
 

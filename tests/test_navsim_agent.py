@@ -7,10 +7,8 @@ from __future__ import annotations
 import ast
 import importlib.util
 import os
-import shutil
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -19,48 +17,10 @@ import pytest
 import walt.navsim_agent as adapter
 from walt.eval.predictions import save_plans_npz
 
+from helpers import navsim_stand_ins
+
 SOURCE = Path(adapter.__file__)
 ALLOWED = {"numpy", "navsim", "nuplan", "__future__"}
-
-STAND_INS = {
-    "nuplan/planning/simulation/trajectory/trajectory_sampling.py": """
-        class TrajectorySampling:
-            def __init__(self, num_poses=None, time_horizon=None, interval_length=None):
-                self.interval_length = interval_length
-                self.time_horizon = time_horizon
-                self.num_poses = num_poses if num_poses is not None else int(round(time_horizon / interval_length))
-    """,
-    "navsim/common/dataclasses.py": """
-        from dataclasses import dataclass
-        import numpy as np
-        from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
-
-        @dataclass
-        class Trajectory:
-            poses: np.ndarray
-            trajectory_sampling: TrajectorySampling = None
-
-            def __post_init__(self):
-                assert self.poses.ndim == 2 and self.poses.shape[1] == 3
-                assert self.poses.shape[0] == self.trajectory_sampling.num_poses
-
-        class SensorConfig:
-            @classmethod
-            def build_no_sensors(cls):
-                return cls()
-    """,
-    "navsim/agents/abstract_agent.py": """
-        class AbstractAgent:
-            def __init__(self, trajectory_sampling, requires_scene=False):
-                self.requires_scene = requires_scene
-                self._trajectory_sampling = trajectory_sampling
-    """,
-}
-V1_AGENT = """
-    class AbstractAgent:
-        def __init__(self, requires_scene=False):
-            self.requires_scene = requires_scene
-"""
 
 CHECK = r"""
 import pickle, sys
@@ -127,23 +87,6 @@ def _plans(n: int, seed: int, prefix: str) -> dict[str, np.ndarray]:
     return {f"{prefix}{k:013x}": np.cumsum(rng.uniform(0, 2, (8, 3)), 0) for k in range(n)}
 
 
-def _navsim_root(tmp_path: Path, v1: bool) -> Path:
-    root = tmp_path / ("navsim_v1" if v1 else "navsim_v2")
-    files = dict(STAND_INS)
-    if v1:
-        files["navsim/agents/abstract_agent.py"] = V1_AGENT
-    for rel, text in files.items():
-        path = root / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(textwrap.dedent(text))
-    for folder in {p.parent for p in root.rglob("*.py")} | {root / "nuplan" / "planning"}:
-        while folder != root:
-            (folder / "__init__.py").touch()
-            folder = folder.parent
-    shutil.copy(SOURCE, root / "navsim" / "agents" / "walt_navsim_agent.py")  # as the README copies it
-    return root
-
-
 def _run_check(tmp_path: Path, pythonpath: str | None) -> str:
     plans, second = tmp_path / "plans.npz", tmp_path / "second.npz"
     save_plans_npz(_plans(5, 0, "abc"), plans)
@@ -164,7 +107,7 @@ def _run_check(tmp_path: Path, pythonpath: str | None) -> str:
 
 @pytest.mark.parametrize("v1", [False, True], ids=["navsim-v2", "navsim-v1.1"])
 def test_agent_and_submission_against_stand_ins(tmp_path, v1):
-    config = _run_check(tmp_path, str(_navsim_root(tmp_path, v1)))
+    config = _run_check(tmp_path, str(navsim_stand_ins(tmp_path, v1)))
     assert "_target_: navsim.agents.walt_navsim_agent.WaltPlansAgent" in config
     assert f"plans_path: {tmp_path / 'plans.npz'}" in config
 
@@ -204,20 +147,19 @@ def test_against_the_real_devkit(tmp_path):
     _run_check(tmp_path, None)
 
 
-def test_eval_export_without_the_devkit_writes_the_plans_for_navsims_environment(tmp_path, caplog):
+def test_plan_export_without_the_devkit_names_the_command_for_navsims_environment(tmp_path, caplog):
     from omegaconf import OmegaConf
 
-    from walt.stages.evaluate import export_submission
-    from walt.utils.io import atomic_write_pickle
+    from walt.eval.export import devkit_available
+    from walt.stages.plan import export_submission
 
-    plans = _plans(3, 0, "abc")
-    atomic_write_pickle(tmp_path / "plans.pkl", plans)
-    export = {"path": str(tmp_path / "sub.pkl"), "team_name": "T", "authors": ["A"], "email": "e", "institution": "i"}
-    cfg = OmegaConf.create(
-        {"eval": {"split": "test", "predictions": str(tmp_path / "plans.pkl"), "export": {**export, "country": "c"}}}
-    )
+    if devkit_available():
+        pytest.skip("navsim's devkit is importable here: the submission is written directly")
+    plans = tmp_path / "test.npz"
+    save_plans_npz(_plans(3, 0, "abc"), plans)
+    export = {"path": str(tmp_path / "sub.pkl"), "version": "v1", "team_name": "T", "authors": ["A"]}
+    cfg = OmegaConf.create({"plan": {"export": export | {"email": "e", "institution": "i", "country": "c"}}})
     with caplog.at_level("WARNING"):
-        export_submission(cfg, None)
-    got = adapter.load_plans(str(tmp_path / "sub.plans.npz"))
-    assert got.keys() == plans.keys() and all(np.array_equal(got[t], plans[t]) for t in plans)
-    assert "walt_navsim_agent submission" in caplog.text
+        assert export_submission(cfg, plans) is None
+    assert f"walt_navsim_agent submission {plans} {tmp_path / 'sub.pkl'} --version v1" in caplog.text
+    assert not (tmp_path / "sub.pkl").exists()

@@ -6,14 +6,7 @@ maps: ${walt_world_path:maps}   # lane speed limits for the PDM-Closed reference
 version: both               # v1 | v2 | both
 human_filter: true          # v2: a sub-metric the logged human scores exactly 0 on is set to 1
 baselines: [human, constant_velocity]   # scored by the same code, rows beside the agent's
-predictions: null           # a {token: (8, 3) poses} pickle to score instead of this experiment's planner
-plan_batch_size: 256
+predictions: null           # a plans .npz or {token: (8, 3) poses} pickle to score instead of this
+                            # experiment's planner (whose plans stage plan makes)
 workers: 2                  # processes
 progress: true
-export:                     # navsim submission pickle of the scored plans (needs navsim's devkit; else
-  path: null                # the plain {token: poses} pickle is written and the conversion command logged)
-  team_name: ""
-  authors: []
-  email: ""
-  institution: ""
-  country: ""

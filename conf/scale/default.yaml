@@ -15,4 +15,5 @@ planner:
   train: {epochs: 20, batch_size: 64}
 eval:
   workers: 2
-  plan_batch_size: 256
+plan:
+  batch_size: 256

@@ -20,4 +20,5 @@ planner:   # Epona's TrajDiT: 1 dual + 1 single block, hidden 1024, 8 heads; eve
   train: {epochs: 20, batch_size: 256}
 eval:
   workers: 2
-  plan_batch_size: 256
+plan:
+  batch_size: 256

@@ -23,4 +23,5 @@ planner:
   train: {epochs: 2, batch_size: 16, eval_batch_size: 64, val_every: 1}
 eval:
   workers: 1          # the tiny test split is scored faster in-process than by spawning workers
-  plan_batch_size: 64
+plan:
+  batch_size: 64

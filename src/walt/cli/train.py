@@ -71,6 +71,16 @@ def _headline(cfg: DictConfig, results: dict, output_dir: Path) -> None:
     if "open_loop" in results and results["open_loop"].get("val"):
         v = results["open_loop"]["val"]
         lines.append(f"  val open loop: ADE {v['ade']:.3f} m, FDE {v['fde']:.3f} m")
+    if "plans" in results:
+        p = results["plans"]
+        ol = p["open_loop"]
+        lines.append(f"  plans        {p['plans']} ({p['scenes']} {p['split']} scenes)")
+        lines.append(f"  {p['split']} open loop: ADE {ol['ade']:.3f} m, FDE {ol['fde']:.3f} m")
+        if "eval" not in results:
+            lines.append(
+                "  closed loop  not scored here (no metric cache): PDMS / EPDMS of real logs come from navsim's own "
+                "scorer replaying these plans (docs/evaluation.md)"
+            )
     print("\n".join(lines), flush=True)
 
 
@@ -90,7 +100,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         timings[stage.name] = round(time.perf_counter() - started, 3)
     record = {"walt_version": __version__, "stages": ctx.results, "seconds": timings}
     atomic_write_json(output_dir / "stages.json", record)
-    if {"planner", "eval"} & set(ctx.results):
+    if {"planner", "plan", "eval"} & set(ctx.results):
         from walt.stages.results import collect
 
         results = collect(cfg, ctx.results, timings)

@@ -5,7 +5,7 @@ the PyPI package named ``navsim`` is an unrelated project) provides the ``Trajec
 submission server unpickles. Where the devkit is importable, :func:`write_submission` builds the
 file directly; elsewhere, keep the plain predictions and convert them on a machine with the devkit:
 
-    python -m walt.eval.export predictions.pkl submission.pkl --team-name ... --authors ... \\
+    python -m walt.eval.export plans.npz submission.pkl --version v2 --team-name ... --authors ... \\
         --email ... --institution ... --country ...
 """
 
@@ -18,9 +18,6 @@ from pathlib import Path
 import numpy as np
 
 from walt.eval.predictions import load_predictions
-from walt.utils.io import atomic_write_pickle
-
-INTERVAL_S, HORIZON_S = 0.5, 4.0
 
 
 def devkit_available() -> bool:
@@ -34,24 +31,10 @@ def devkit_available() -> bool:
         return False
 
 
-def to_navsim_trajectories(predictions: dict[str, np.ndarray]) -> dict:
-    """``{token: navsim Trajectory}`` (8 poses at 0.5 s, the current rear-axle frame)."""
-    from navsim.common.dataclasses import Trajectory
-    from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
-
-    sampling = TrajectorySampling(time_horizon=HORIZON_S, interval_length=INTERVAL_S)
-    out = {}
-    for token, poses in predictions.items():
-        poses = np.asarray(poses, dtype=np.float32)
-        if poses.shape != (8, 3):
-            raise ValueError(f"scene {token}: a submission needs (8, 3) poses, got {poses.shape}")
-        out[token] = Trajectory(poses, sampling)
-    return out
-
-
 def write_submission(
     predictions: dict[str, np.ndarray],
     path: str | Path,
+    version: str,
     team_name: str,
     authors: list[str],
     email: str,
@@ -59,44 +42,48 @@ def write_submission(
     country: str,
     second_stage: dict[str, np.ndarray] | None = None,
 ) -> Path:
-    """navsim's submission pickle (``run_create_submission_pickle.py``'s keys), written atomically."""
+    """navsim's submission pickle with the keys of its ``run_create_submission_pickle`` of ``version``
+    (``v1``: ``predictions``; ``v2``: ``first_stage_predictions``, ``second_stage_predictions``), written
+    atomically; the same code as ``walt.navsim_agent``'s ``submission`` command in navsim's environment."""
+    from walt import navsim_agent
+
     if not devkit_available():
         raise ImportError(
             "navsim's devkit is not importable: install it from https://github.com/autonomousvision/navsim "
-            "(not the PyPI package 'navsim'), or keep the plain predictions and convert them where it is"
+            "(not the PyPI package 'navsim'), or convert the plans in navsim's environment "
+            "(python -m navsim.agents.walt_navsim_agent submission ...; docs/evaluation.md)"
         )
-    submission = {
-        "team_name": team_name,
-        "authors": list(authors),
-        "email": email,
-        "institution": institution,
-        "country / region": country,
-        "first_stage_predictions": [to_navsim_trajectories(predictions)],
-        "second_stage_predictions": [to_navsim_trajectories(second_stage or {})],
-    }
-    atomic_write_pickle(path, submission)
+    sub = navsim_agent.submission(
+        predictions, version, team_name, ", ".join(authors), email, institution, country, second_stage
+    )
+    navsim_agent.write_pickle(sub, str(path))
     return Path(path)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="walt predictions -> navsim submission pickle")
-    parser.add_argument("predictions", help="{token: (8, 3) poses} pickle (walt's predictions)")
+    parser = argparse.ArgumentParser(description="walt plans -> navsim submission pickle (needs navsim's devkit)")
+    parser.add_argument("predictions", help="plans: a plans .npz or a {token: (8, 3) poses} pickle")
     parser.add_argument("submission", help="output: navsim's submission pickle")
+    parser.add_argument("--version", choices=["v1", "v2"], required=True, help="navsim v1.1 or v2 keys")
     parser.add_argument("--team-name", required=True)
     parser.add_argument("--authors", nargs="+", required=True)
     parser.add_argument("--email", required=True)
     parser.add_argument("--institution", required=True)
     parser.add_argument("--country", required=True)
     args = parser.parse_args(argv)
-    out = write_submission(
-        load_predictions(args.predictions),
-        args.submission,
-        args.team_name,
-        args.authors,
-        args.email,
-        args.institution,
-        args.country,
-    )
+    try:
+        out = write_submission(
+            load_predictions(args.predictions),
+            args.submission,
+            args.version,
+            args.team_name,
+            args.authors,
+            args.email,
+            args.institution,
+            args.country,
+        )
+    except (ImportError, ValueError) as err:
+        parser.exit(2, f"walt.eval.export: error: {err}\n")
     print(f"wrote {out}")
 
 

@@ -1,4 +1,5 @@
-"""Plans as files: ``{scene token: (8, 3) poses}`` pickles (current rear-axle frame, 0.5 ... 4 s)."""
+"""Plans as files: ``{scene token: (8, 3) poses}`` (current rear-axle frame, 0.5 ... 4 s), as a pickle or
+as the plans ``.npz`` that stage ``plan`` writes and navsim's environment reads (``walt.navsim_agent``)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,15 @@ import numpy as np
 
 
 def load_predictions(path: str | Path) -> dict[str, np.ndarray]:
-    """A ``{token: (8, 3) poses}`` pickle, checked (restricted unpickler: builtins and numpy only)."""
+    """A ``{token: (8, 3) poses}`` pickle (restricted unpickler: builtins and numpy only) or a plans
+    ``.npz`` (``save_plans_npz``), checked."""
     from walt.data.navsim.pickle_io import loads
 
     path = Path(path)
+    if path.suffix == ".npz":
+        from walt.navsim_agent import load_plans
+
+        return load_plans(str(path))
     try:
         obj = loads(path.read_bytes())
     except Exception as err:

@@ -12,18 +12,20 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from walt.eval.predictions import load_predictions, save_plans_npz
+from walt.eval.predictions import load_predictions
 from walt.eval.score import TABLE_COLUMNS
 from walt.experiments import TARGETS
+from walt.stages.plan import PLANS, build_plans
 from walt.stages.reference import (
     SCORER_VERSION,
     build_references,
+    has_metric_cache,
     load_references,
     split_metric_cache,
 )
 from walt.stages.registry import StageContext, register_stage
-from walt.stages.store import PREDICTIONS, SCENES, SUMMARY, StageEntry, StageStore
-from walt.utils.io import atomic_write_json, atomic_write_pickle, atomic_write_text
+from walt.stages.store import SCENES, SUMMARY, StageEntry, StageStore
+from walt.utils.io import atomic_write_json, atomic_write_text
 
 log = logging.getLogger(__name__)
 VERSIONS = {"v1": ("v1",), "v2": ("v2",), "both": ("v1", "v2")}
@@ -45,7 +47,7 @@ def _eval_key(cfg: DictConfig) -> dict:
     }
 
 
-def _agent(cfg: DictConfig, work: Path) -> tuple[str, dict[str, np.ndarray] | str, dict]:
+def _agent(cfg: DictConfig) -> tuple[str, dict[str, np.ndarray] | str, dict]:
     """(name, plans, identity) of what is scored: a predictions file, or this experiment's planner."""
     if cfg.eval.predictions:
         path = Path(cfg.eval.predictions)
@@ -55,22 +57,6 @@ def _agent(cfg: DictConfig, work: Path) -> tuple[str, dict[str, np.ndarray] | st
 
     entry = planner_entry(cfg.paths.store, cfg)
     return OmegaConf.select(cfg, "experiment_name") or "planner", entry, {"planner": entry.hash}
-
-
-def _plan_split(cfg: DictConfig, entry: StageEntry, work: Path) -> dict[str, np.ndarray]:
-    from hydra.utils import instantiate
-
-    from walt.tasks.planner import PlannerTask, plan_split
-
-    ckpt = entry.checkpoint
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"{ckpt}: the planner of this experiment is not trained; run walt-train stage=planner")
-    task = PlannerTask.load_from_checkpoint(ckpt, map_location="cpu")
-    dm = instantiate(cfg.data)
-    dm.setup()
-    plans = plan_split(task, dm.dataset(cfg.eval.split), int(cfg.eval.plan_batch_size), bool(cfg.eval.progress))
-    atomic_write_pickle(work / PREDICTIONS / f"{cfg.eval.split}.pkl", plans)
-    return {k: v.astype(np.float64) for k, v in plans.items()}
 
 
 def _summary(rows: list[dict], vs, extra: dict) -> dict:
@@ -118,8 +104,10 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
     paths = metric_cache_paths(split_metric_cache(cfg))
     refs = load_references(cfg)
     vs = versions(cfg)
+    plans = agent
+    if isinstance(agent, StageEntry):  # this experiment's planner: the plans of stage plan
+        plans = load_predictions(build_plans(cfg, str(cfg.eval.split)).file(PLANS))
     with entry.build() as work:
-        plans = _plan_split(cfg, agent, work) if isinstance(agent, StageEntry) else agent
         extra = 0
         if isinstance(plans, dict):
             extra = len(set(plans) - set(paths))
@@ -142,29 +130,6 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
     return entry
 
 
-def export_submission(cfg: DictConfig, entry: StageEntry | None) -> None:
-    """navsim's submission pickle of the scored plans where the devkit imports, else the plans `.npz`
-    that walt/navsim_agent.py turns into one in navsim's environment."""
-    from walt.eval.export import devkit_available, write_submission
-
-    e = cfg.eval.export
-    plans = load_predictions(cfg.eval.predictions or entry.predictions(cfg.eval.split))
-    if devkit_available():
-        write_submission(plans, e.path, e.team_name, list(e.authors), e.email, e.institution, e.country)
-        log.info("navsim submission: %s", e.path)
-        return
-    plans_file = save_plans_npz(plans, Path(str(e.path)).with_suffix(".plans.npz"))
-    log.warning(
-        "navsim's devkit is not importable here; wrote the plans %s. In navsim's environment, with "
-        "walt/navsim_agent.py copied to navsim/agents/walt_navsim_agent.py (docs/evaluation.md): "
-        "python -m navsim.agents.walt_navsim_agent submission %s %s --version v2 --team-name ... --authors ... "
-        "--email ... --institution ... --country ...",
-        plans_file,
-        plans_file,
-        e.path,
-    )
-
-
 def _to_tensorboard(logdir: Path, result: dict, table: str, step: int) -> None:
     from torch.utils.tensorboard import SummaryWriter
 
@@ -179,23 +144,20 @@ def _to_tensorboard(logdir: Path, result: dict, table: str, step: int) -> None:
 @register_stage(
     "eval",
     help="score plans with NAVSIM's PDMS (v1.1) and EPDMS (v2.2): per-scene CSV, summary, table row",
-    after=("planner", "reference"),
-    applies=lambda cfg: (
-        bool(OmegaConf.select(cfg, "eval.predictions")) or OmegaConf.select(cfg, "planner.target") in TARGETS
-    ),
+    after=("plan", "reference"),
+    applies=lambda cfg: has_metric_cache(cfg)
+    and (bool(OmegaConf.select(cfg, "eval.predictions")) or OmegaConf.select(cfg, "planner.target") in TARGETS),
 )
 def run_eval(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     build_references(cfg)
     vs = versions(cfg)
-    name, agent, identity = _agent(cfg, ctx.output_dir)
+    name, agent, identity = _agent(cfg)
     entries = {name: score_agent(cfg, name, agent, identity)}
     from walt.stages.world import world_entry
 
     base_identity = {"world": world_entry(cfg.paths.store, cfg.world).hash} if cfg.world.kind == "embedded" else {}
     for baseline in cfg.eval.baselines or []:
         entries[baseline] = score_agent(cfg, baseline, str(baseline), base_identity)
-    if cfg.eval.export.path:
-        export_submission(cfg, entries[name])
     out_dir = ctx.output_dir / "eval"
     out_dir.mkdir(parents=True, exist_ok=True)
     lines, result = [table_header(vs)], {}

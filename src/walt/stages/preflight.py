@@ -22,7 +22,7 @@ COUNTS = {
     "planner.train.val_every": 1,
     "planner.flow.sampling_steps": 1,
     "tokens.batch_size": 1,
-    "eval.plan_batch_size": 1,
+    "plan.batch_size": 1,
     "eval.workers": 0,
     "world.workers": 0,
     "world_model.workers": 0,
@@ -115,6 +115,53 @@ def check_tokens(cfg: DictConfig) -> None:
         raise ConfigError(f"stage {needs[0]} {NO_TOKENS}")
 
 
+def condition_grid(cfg: DictConfig) -> tuple[int, int] | None:
+    """The (h, w) grid of the tokens the planner is conditioned on, as far as it is known before any stage
+    runs: the embedded world model's, an external store's manifest, or ``world_model.grid`` (pooled by
+    ``tokens.pool``) for a store walt-cache is about to write; ``None`` when the tokens have no grid."""
+    import json
+    from pathlib import Path
+
+    from walt.data.token_store import _pooled_grid
+
+    wm = OmegaConf.select(cfg, "world_model")
+    if wm is None:
+        return None
+    if wm.kind == "embedded":
+        grid = [int(wm.model.grid)] * 2
+        return tuple(_pooled_grid(grid, OmegaConf.select(cfg, "tokens.pool")))
+    store = OmegaConf.select(cfg, "world_model.store", default=None)
+    manifest = Path(str(store)) / "manifest.json" if store else None
+    if manifest is not None and manifest.is_file():
+        grid = json.loads(manifest.read_text()).get("grid")
+    else:
+        grid = _pooled_grid(OmegaConf.select(cfg, "world_model.grid"), OmegaConf.select(cfg, "tokens.pool"))
+    return tuple(int(v) for v in grid) if grid else None
+
+
+def check_condition_grid(cfg: DictConfig) -> None:
+    """``planner.model.cond_pool`` / ``cond_pos`` need a token grid that the pooling divides."""
+    from walt.stages import stage_plan
+
+    if "planner" not in {s.name for s in stage_plan(cfg)}:
+        return
+    pool = OmegaConf.select(cfg, "planner.model.cond_pool")
+    pos = bool(OmegaConf.select(cfg, "planner.model.cond_pos", default=False))
+    grid = condition_grid(cfg)
+    if grid is None and (pool is not None or pos):
+        if OmegaConf.select(cfg, "world_model.kind") != "external":
+            return
+        raise ConfigError(
+            "the world-model tokens have no grid (neither the store's manifest nor world_model.grid gives one), "
+            "but planner.model.cond_pool / cond_pos need one: set world_model.grid=[h,w] when walt-cache encodes, "
+            "or planner.model.cond_pool=null planner.model.cond_pos=false"
+        )
+    if pool is not None and grid is not None and (grid[0] % int(pool[0]) or grid[1] % int(pool[1])):
+        raise ConfigError(
+            f"planner.model.cond_pool={list(pool)} does not divide the world model's {grid[0]} x {grid[1]} token grid"
+        )
+
+
 def check(cfg: DictConfig) -> None:
     """Raise :class:`ConfigError` for values of the wrong type, mismatched dimensions and impossible combinations."""
     check_values(cfg)
@@ -138,15 +185,7 @@ def check(cfg: DictConfig) -> None:
             raise ConfigError(problem)
         if tok.num_poses % tok.num_tokens:
             raise ConfigError("REPA-Traj groups the planner's 8 waypoint tokens by the tokenizer's K tokens")
-    pool = OmegaConf.select(cfg, "planner.model.cond_pool")
-    wm = OmegaConf.select(cfg, "world_model")
-    if pool is not None and wm is not None and wm.kind == "embedded":
-        grid = int(wm.model.grid)
-        if grid % int(pool[0]) or grid % int(pool[1]):
-            raise ConfigError(
-                f"planner.model.cond_pool={list(pool)} does not divide the world model's {grid} x {grid} token grid "
-                f"(world_model.model.grid={grid})"
-            )
+    check_condition_grid(cfg)
     version = OmegaConf.select(cfg, "eval.version")
     if version is not None and str(version) not in ("v1", "v2", "both"):
         raise ConfigError(f"eval.version={version!r}: expected v1, v2 or both")

@@ -13,6 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import StageEntry, StageStore
 from walt.stages.world import world_entry
+from walt.utils.config import ConfigError
 from walt.utils.io import atomic_write_json
 
 log = logging.getLogger(__name__)
@@ -29,9 +30,10 @@ REFERENCE_VERSION = 2
 def split_metric_cache(cfg: DictConfig) -> Path:
     """The scored split's metric-cache folder, ``<eval.metric_cache>/<eval.split>``."""
     if not cfg.eval.metric_cache:
-        raise ValueError(
-            f"world.kind={cfg.world.kind} has no metric cache: set eval.metric_cache to a walt-format metric cache "
-            "(<root>/<split>/<log>/unknown/<token>/metric_cache.pkl) to score plans"
+        raise ConfigError(
+            f"world.kind={cfg.world.kind} has no metric cache to score plans with: score real logs with navsim's "
+            "own scorer (walt-train stage=plan writes the plans; docs/evaluation.md), or set eval.metric_cache "
+            "to a walt-format metric cache (<root>/<split>/<log>/unknown/<token>/metric_cache.pkl)"
         )
     return Path(str(cfg.eval.metric_cache)) / str(cfg.eval.split)
 

@@ -6,8 +6,8 @@ outputs it reads (``after``). ``stage=all`` runs the chain: every registered sta
 stages ready at a step, the one registered first). Modules register their stages on import, in
 ``walt.stages.__init__``; the graph of the shipped stages:
 
-    world ─> data ─> world_model ─> tokens ─> tokenizer ─> planner ─> eval
-                 └─────────────────────────────────────> reference ──┘
+    world ─> data ─> world_model ─> tokens ─> tokenizer ─> planner ─> plan ─> eval
+                 └──────────────────────────────────────────> reference ──┘
 """
 
 from __future__ import annotations

@@ -82,6 +82,9 @@ def collect(cfg: DictConfig, results: dict[str, dict], seconds: dict[str, float]
         from walt.utils.config import plain
 
         out["flops"] = planner_flops(entry, plain(cfg.tokenizer.model))
+    plan = results.get("plan")
+    if plan and "hash" in plan:
+        out["plans"] = {k: plan[k] for k in ("split", "scenes", "plans", "submission", "open_loop")}
     evaluation = results.get("eval")
     if evaluation:
         agent = name if name in evaluation else next(iter(evaluation))
