@@ -1,4 +1,5 @@
-# walt-cache: encode every scene into the token store (walt-train stage=tokens under its own name).
+# walt-cache: encode every scene into the token store (walt-train stage=tokens under its own name),
+# with the embedded world model or with your own (world_model=external world_model.encoder=module:function).
 defaults:
   - train
   - _self_
@@ -10,13 +11,20 @@ hydra:
     app_name: walt-cache
     header: |
       walt-cache: encode every scene of every split with the frozen world model into the token store
-      (building the world, the BEV rasters and the world model first if they are not in the store).
+      (embedded: building the world, the BEV rasters and the world model first if they are not in the
+      store; your own: any importable callable, on your NAVSIM logs).
 
       Usage: walt-cache [scale=tiny|default|paper] [tokens.<key>=value ...]
+             walt-cache data=navsim world_model=external world_model.name=NAME world_model.store=DIR
+                        world_model.config_hash=CKPT world_model.encoder=package.module:function [...]
              walt-cache verify <token-store directory>     recompute and check every shard's sha256
         tokens.dtype=float16|float32   stored precision (default float16)
         tokens.pool=null|mean|avg4x4   store the grid as it is, its mean, or pooled to 4 x 4
         tokens.batch_size=N            scenes per encoder batch
+        world_model.encoder=M:F        your world model: F(batch) -> (B, M, d_w) tokens; encoder_args={...}
+                                       makes F a factory called once; only scenes the store lacks are
+                                       encoded (an interrupted run resumes, a new split is added)
+        world_model.grid=[h,w]         the tokens' grid, for tokens.pool and planner.model.cond_pool
       Example: walt-cache scale=tiny && walt-cache verify walt-outputs/store/tokens/<hash>
     footer: |
       The store lands in ${paths.store}/tokens/<hash>/ (docs/world.md); every walt-train override applies.

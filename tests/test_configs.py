@@ -243,9 +243,37 @@ def test_navsim_logs_take_the_external_world_models_token_store(tmp_path):
 
     store = f"world_model.store={tmp_path}/s"
     external = ["world_model=external", "world_model.name=mine", store, "world_model.config_hash=v1"]
-    cfg = _compose(tmp_path, ["data=navsim", "experiment=walt", *external])
+    cfg = _compose(tmp_path, ["data=navsim", "experiment=walt", *external, "world_model.grid=[8,8]"])
     assert (cfg.data.token_store, cfg.data.token_store_hash) == (f"{tmp_path}/s", "v1")
     check(cfg)
+    # the planner pools the token grid: tokens without one fail here, not when Stage 2 starts
+    with pytest.raises(ConfigError, match="have no grid.*world_model.grid"):
+        check(_compose(tmp_path, ["data=navsim", "experiment=walt", *external]))
+    check(
+        _compose(
+            tmp_path,
+            [
+                "data=navsim",
+                "experiment=walt",
+                *external,
+                "planner.model.cond_pool=null",
+                "planner.model.cond_pos=false",
+            ],
+        )
+    )
+    with pytest.raises(ConfigError, match=r"cond_pool=\[3, 3\] does not divide the world model's 8 x 8"):
+        check(
+            _compose(
+                tmp_path,
+                [
+                    "data=navsim",
+                    "experiment=walt",
+                    *external,
+                    "world_model.grid=[8,8]",
+                    "planner.model.cond_pool=[3,3]",
+                ],
+            )
+        )
     check(_compose(tmp_path, ["data=navsim", "stage=data"]))  # the index and summary need no tokens
     with pytest.raises(ConfigError, match="stage tokenizer needs world-model tokens.*world_model=external"):
         check(_compose(tmp_path, ["data=navsim", "experiment=walt"]))

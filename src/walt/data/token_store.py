@@ -190,6 +190,18 @@ def _pooled_grid(grid, pool):
     return [int(v) for v in pool[3:].split("x")]
 
 
+def stored_tokens(root: str | Path) -> list[str]:
+    """The scene tokens already written to the store at ``root`` (complete shards of a store under
+    construction, or of a finished one that is being extended), in row order; ``[]`` for none."""
+    root = Path(root)
+    if (root / PROGRESS).is_file():
+        state = json.loads((root / PROGRESS).read_text())
+        return [t for shard in state["shards"] for t in shard["tokens"]]
+    if (root / MANIFEST).is_file():
+        raise TokenStoreError(f"{root}: a finished store without {PROGRESS}: it cannot be extended")
+    return []
+
+
 def write_token_store(
     root: str | Path, items: Iterable[tuple[Sequence[str], np.ndarray]], splits: Sequence[str], **writer_args
 ) -> Path:
@@ -299,4 +311,12 @@ def store_size_bytes(scenes: int, tokens: int, width: int, dtype: str = "float16
     return scenes * tokens * width * np.dtype(dtype).itemsize
 
 
-__all__ = ["TokenStore", "TokenStoreError", "TokenStoreWriter", "pool_tokens", "store_size_bytes", "write_token_store"]
+__all__ = [
+    "TokenStore",
+    "TokenStoreError",
+    "TokenStoreWriter",
+    "pool_tokens",
+    "store_size_bytes",
+    "stored_tokens",
+    "write_token_store",
+]

@@ -6,6 +6,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
@@ -13,6 +14,7 @@ from tqdm.auto import tqdm
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import StageEntry, StageStore
 from walt.stages.world_model import ensure_bev, world_model_entry
+from walt.utils.config import ConfigError, plain
 
 log = logging.getLogger(__name__)
 SPLITS = ("train", "val", "test")
@@ -86,18 +88,106 @@ def encode_splits(
     writer.close(list(arrays))
 
 
+def encode_external(cfg: DictConfig) -> dict[str, Any]:
+    """Encode every scene of every configured split, in index order, with ``world_model.encoder`` into
+    the store ``world_model.store``: only the scenes it does not hold yet (an interrupted run resumes,
+    a new split extends the store), then the store is verified and every split checked against it."""
+    from hydra.utils import instantiate
+
+    from walt.data.dataset import token_rows
+    from walt.data.token_store import TokenStore, TokenStoreWriter, stored_tokens
+    from walt.world_model.external import as_token_array, encoder_inputs, load_encoder
+
+    w, t = cfg.world_model, cfg.tokens
+    if not w.get("config_hash"):
+        raise ConfigError(
+            "world_model.config_hash is not set: name the checkpoint the tokens come from (any string, "
+            "e.g. world_model.config_hash=mymodel-ckpt-3); every run then checks the store carries it"
+        )
+    root = Path(str(w.store))
+    if (root / "manifest.json").is_file():
+        TokenStore(root, str(w.config_hash))  # a store of another world model is an error, not extended
+    datamodule = instantiate(cfg.data, token_store=None, token_store_hash=None)
+    datamodule.setup()
+    done = set(stored_tokens(root))
+    todo = {
+        n: np.flatnonzero([tok not in done for tok in d.index.tokens.tolist()]) for n, d in datamodule.datasets.items()
+    }
+    total = sum(len(r) for r in todo.values())
+    if total:
+        encoder = load_encoder(str(w.encoder), plain(w.get("encoder_args")))
+        bar = tqdm(
+            total=total, desc=f"encoding scenes with {w.encoder}", unit="scene", disable=not w.get("progress", True)
+        )
+        writer = None
+        with torch.inference_mode():
+            for split, rows in todo.items():
+                dataset = datamodule.dataset(split)
+                for lo in range(0, len(rows), int(t.batch_size)):
+                    batch = encoder_inputs(dataset, rows[lo : lo + int(t.batch_size)])
+                    values = as_token_array(encoder(batch), len(rows[lo : lo + int(t.batch_size)]), str(w.encoder))
+                    if writer is None:
+                        writer = TokenStoreWriter(
+                            root,
+                            name=str(w.name),
+                            config_hash=str(w.config_hash),
+                            token_shape=values.shape[1:],
+                            grid=list(w.grid) if w.get("grid") else None,
+                            pool=t.pool,
+                            dtype=t.dtype,
+                            shard_rows=t.shard_rows,
+                        )
+                    writer.append(batch["scene_token"], values)
+                    bar.update(len(values))
+        bar.close()
+        old = TokenStore(root).manifest["splits"] if (root / "manifest.json").is_file() else []
+        writer.close(sorted(set(old) | set(datamodule.datasets)))
+    store = TokenStore(root, str(w.config_hash))
+    store.verify()
+    for split, dataset in datamodule.datasets.items():  # every scene of every split is in the store
+        token_rows(store, dataset.index.tokens, split)
+    scenes = {n: len(d) for n, d in datamodule.datasets.items()}
+    log.info(
+        "token store %s: %d scenes x %s %s (%d encoded now; %s)",
+        root,
+        len(store),
+        store.token_shape,
+        store.manifest["dtype"],
+        total,
+        ", ".join(f"{n} {k}" for n, k in scenes.items()),
+    )
+    return {
+        "path": str(root),
+        "world_model": str(w.config_hash),
+        "rows": len(store),
+        "encoded": int(total),
+        "scenes": scenes,
+        "token_shape": list(store.token_shape),
+    }
+
+
+def _applies(cfg: DictConfig) -> bool:
+    kind = OmegaConf.select(cfg, "world_model.kind")
+    return kind == "embedded" or (kind == "external" and bool(OmegaConf.select(cfg, "world_model.encoder")))
+
+
 @register_stage(
     "tokens",
-    help="encode every scene with the frozen world model into the token store (walt-cache)",
+    help="encode every scene with the frozen world model (or world_model.encoder) into the token store (walt-cache)",
     after=("world_model",),
-    applies=lambda cfg: OmegaConf.select(cfg, "world_model.kind") == "embedded",
+    applies=_applies,
 )
 def run_tokens(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     from walt.data.token_store import TokenStore
     from walt.world_model.model import load_encoder
 
-    if cfg.world_model.kind != "embedded":
-        raise ValueError("world_model.kind=external: bring your store with walt.world_model.external")
+    if cfg.world_model.kind == "external":
+        if not OmegaConf.select(cfg, "world_model.encoder"):
+            raise ConfigError(
+                "world_model=external has no world_model.encoder to encode with: give one "
+                "(world_model.encoder=package.module:function) or bring a finished store (docs/world.md)"
+            )
+        return encode_external(cfg)
     bev_dir = ensure_bev(cfg, ctx)
     wm = world_model_entry(cfg.paths.store, cfg)
     if not wm.is_complete():
