@@ -81,7 +81,9 @@ def test_walt_eval_scores_a_predictions_file_like_the_stage(raw_run, tmp_path):
 
     (entry,) = _summaries(raw_run)["raw"]
     stage = json.loads((entry / "summary.json").read_text())
-    npz = plan_entry(_cfg(raw_run, "experiment=raw"), "test").file(PLANS)  # the plans the stage scored
+    planned = plan_entry(_cfg(raw_run, "experiment=raw"), "test")
+    assert stage["stage_hashes"]["plan"] == planned.hash  # the score names the plans it scored
+    npz = planned.file(PLANS)
     plans = load_predictions(npz)
     path = tmp_path / "mine.pkl"
     path.write_bytes(pickle.dumps(plans))

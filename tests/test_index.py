@@ -88,8 +88,9 @@ def test_select_keeps_order_and_drops_empty_logs(logs):
 
 def test_rewrite_with_restored_mtime_is_detected(logs, tmp_path):
     cache = tmp_path / "idx"
-    first = SceneIndex.build(logs, cache_dir=cache, progress=False)
     path = next(p for p in logs if p.stem == "a_log")
+    write_log(path, read_log(path))  # as read back (written frames share one camera calibration; read, they do not)
+    first = SceneIndex.build(logs, cache_dir=cache, progress=False)
     st = path.stat()
     frames = read_log(path)
     for f in frames:  # same size, new content: shift every pose by 1 m

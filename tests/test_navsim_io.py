@@ -167,3 +167,28 @@ def test_object_arrays_of_safe_values_read(tmp_path):
     assert type(out[0]["names"]) is np.ndarray and out[0]["names"].tolist() == ["car", None, 3]
     assert type(out[0]["nested"][1]) is np.ndarray and out[0]["nested"][1].tolist() == [1.0, 1.0, 1.0]
     assert type(out[1]["can_bus"]) is np.ndarray  # plain arrays, not the unpickler's checked subclass
+
+
+def test_frames_list_navsims_eight_cameras(tmp_path):
+    """navsim's ``Scene`` reads every camera entry of every frame, even with no sensor loaded
+    (experiments/results/navsim_devkit/README.md): each is there, with its path and calibration."""
+    from walt.data.navsim.frames import CAMERAS
+
+    frames = straight_frames(3, log_name="log_c")
+    write_log(tmp_path / "log_c.pkl", frames)
+    for frame in read_log(tmp_path / "log_c.pkl"):
+        assert [name.lower() for name in frame["cams"]] == [
+            "cam_f0",
+            "cam_l0",
+            "cam_l1",
+            "cam_l2",
+            "cam_r0",
+            "cam_r1",
+            "cam_r2",
+            "cam_b0",
+        ]
+        for name, cam in frame["cams"].items():
+            assert cam["data_path"] == f"log_c/{name}/{frame['token']}.jpg"
+            assert np.array_equal(cam["sensor2lidar_rotation"], np.eye(3)) and cam["cam_intrinsic"].shape == (3, 3)
+            assert cam["sensor2lidar_translation"].shape == (3,) and cam["distortion"].shape == (5,)
+    assert CAMERAS[0] == "CAM_F0" and len(CAMERAS) == 8

@@ -87,14 +87,19 @@ def _real_path(logs: Path, store: Path, test_logs: list[str] | None = None, val:
     ]
 
 
-def _split_tokens(cwd: Path, overrides: list[str], split: str) -> tuple[list[str], object]:
+def _cfg(cwd: Path, overrides: list[str]):
     from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
 
     from walt._conf import config_dir
 
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        cfg = compose("train", overrides=[f"paths.root={cwd / 'walt-outputs'}", *overrides])
+        return compose("train", overrides=[f"paths.root={cwd / 'walt-outputs'}", *overrides])
+
+
+def _split_tokens(cwd: Path, overrides: list[str], split: str) -> tuple[list[str], object]:
+    from hydra.utils import instantiate
+
+    cfg = _cfg(cwd, overrides)
     dm = instantiate(cfg.data, token_store=None, token_store_hash=None)
     dm.setup()
     return dm.dataset(split).index.tokens.tolist(), dm
@@ -121,6 +126,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     by_row = sorted(stored.manifest["tokens"], key=stored.manifest["tokens"].get)
     assert by_row == expected  # every scene once, split by split in index order
     monkeypatch.syspath_prepend(str(cwd))
+    monkeypatch.delitem(sys.modules, "toy_wm", raising=False)
     encode = load_encoder("toy_wm:encode")
     train = dm.dataset("train")
     rows = np.arange(0, len(train), 7)
@@ -185,23 +191,28 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
         assert out.returncode == 0 and out.stdout.strip() == str(len(all_test)), out.stderr[-3000:]
 
 
-def test_an_interrupted_encoding_resumes_to_the_same_store(logs, tmp_path):
-    cwd = tmp_path
-    (cwd / "toy_wm.py").write_text(TOY_WORLD_MODEL)
-    small = ["tokens.batch_size=16", "tokens.shard_rows=16"]
-    resumed, fresh = (_real_path(logs, tmp_path / name, val=True) for name in ("resumed", "fresh"))
-    env = os.environ | {"TOY_FAIL_AT": "4"}  # three batches of 16 encoded, written as three shards
-    out = _run(cwd, [_exe("walt-cache"), *resumed, *small], env)
-    assert out.returncode != 0 and "interrupted" in out.stderr
+def test_an_interrupted_encoding_resumes_to_the_same_store(logs, tmp_path, monkeypatch):
+    from walt.stages.tokens import encode_external
+
+    (tmp_path / "toy_wm.py").write_text(TOY_WORLD_MODEL)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "toy_wm", raising=False)  # this folder's module, its call count at 0
+    small = ["tokens.batch_size=16", "tokens.shard_rows=16", "world_model.progress=false"]
+    resumed, fresh = (_cfg(tmp_path, [*_real_path(logs, tmp_path / n, val=True), *small]) for n in ("resumed", "fresh"))
+    import toy_wm
+
+    monkeypatch.setattr(toy_wm, "FAIL_AT", 4)  # three batches of 16 encoded, written as three shards
+    with pytest.raises(RuntimeError, match="interrupted"):
+        encode_external(resumed)
     progress = json.loads((tmp_path / "resumed" / "progress.json").read_text())
     assert [s["rows"] for s in progress["shards"]] == [[0, 16], [16, 32], [32, 48]]
     assert not (tmp_path / "resumed" / "manifest.json").exists()
-    for overrides in (resumed, fresh):
-        out = _run(cwd, [_exe("walt-cache"), *overrides, *small])
-        assert out.returncode == 0, out.stderr[-3000:]
+    monkeypatch.setattr(toy_wm, "FAIL_AT", 0)
+    assert encode_external(resumed)["encoded"] == encode_external(fresh)["encoded"] - 48  # only the rest
     a, b = TokenStore(tmp_path / "resumed", "toy-1"), TokenStore(tmp_path / "fresh", "toy-1")
     assert a.manifest["tokens"] == b.manifest["tokens"] and a.manifest["shards"] == b.manifest["shards"]
     assert np.array_equal(a.read(np.arange(len(a))), b.read(np.arange(len(b))))
+    assert encode_external(fresh)["encoded"] == 0  # a finished store is only checked
 
 
 def test_external_encoders_are_named_clearly(tmp_path, monkeypatch):
@@ -231,8 +242,14 @@ def test_external_encoders_are_named_clearly(tmp_path, monkeypatch):
 
 
 def test_walt_cache_needs_a_config_hash_and_an_encoder(logs, tmp_path):
+    from walt.stages.registry import StageContext
+    from walt.stages.store import StageStore
+    from walt.stages.tokens import run_tokens
+    from walt.utils.config import ConfigError
+
     base = _real_path(logs, tmp_path / "store")
-    out = _run(tmp_path, [_exe("walt-cache"), *base, "world_model.config_hash=null"])
-    assert out.returncode == 2 and "world_model.config_hash is not set" in out.stderr
-    out = _run(tmp_path, [_exe("walt-cache"), *base, "world_model.encoder=null"])
-    assert out.returncode == 2 and "has no world_model.encoder" in out.stderr
+    out = _run(tmp_path, [_exe("walt-cache"), *base, "world_model.config_hash=null"])  # one line, exit 2
+    assert out.returncode == 2 and "world_model.config_hash is not set" in out.stderr and "Traceback" not in out.stderr
+    ctx = StageContext(StageStore(tmp_path / "walt-outputs" / "store"), tmp_path)
+    with pytest.raises(ConfigError, match="has no world_model.encoder"):
+        run_tokens(_cfg(tmp_path, [*base, "world_model.encoder=null"]), ctx)

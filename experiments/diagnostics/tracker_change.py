@@ -80,7 +80,10 @@ def main() -> None:
         if args.agents and agent not in args.agents:
             continue
         stored = json.loads((entry / "summary.json").read_text())
-        predictions = entry / "predictions" / f"{args.split}.pkl"
+        plan = stored["stage_hashes"].get("plan")  # the plans stage plan made (older entries kept their own)
+        predictions = (
+            entry.parent.parent / "plan" / plan / "plans.npz" if plan else entry / "predictions" / f"{args.split}.pkl"
+        )
         plans = load_predictions(predictions) if predictions.is_file() else agent
         textbook = summarize(score_split(paths, plans, references, workers=1, progress=False))
         a, b = 100 * stored["v1_pdms"], 100 * textbook["v1_pdms"]

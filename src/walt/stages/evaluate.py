@@ -104,9 +104,10 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
     paths = metric_cache_paths(split_metric_cache(cfg))
     refs = load_references(cfg)
     vs = versions(cfg)
-    plans = agent
+    plans, stamped = agent, dict(identity)
     if isinstance(agent, StageEntry):  # this experiment's planner: the plans of stage plan
-        plans = load_predictions(build_plans(cfg, str(cfg.eval.split)).file(PLANS))
+        planned = build_plans(cfg, str(cfg.eval.split))
+        plans, stamped["plan"] = load_predictions(planned.file(PLANS)), planned.hash
     with entry.build() as work:
         extra = 0
         if isinstance(plans, dict):
@@ -124,7 +125,7 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
             bool(cfg.eval.progress),
         )
         write_rows_csv(work / SCENES, rows)
-        summary = _summary(rows, vs, {"agent": name, "predictions_not_scored": extra} | _stamp(cfg, paths, identity))
+        summary = _summary(rows, vs, {"agent": name, "predictions_not_scored": extra} | _stamp(cfg, paths, stamped))
         atomic_write_json(work / SUMMARY, summary)
         atomic_write_text(work / "row.md", table_header(vs) + "\n" + _table_row(name, summary, vs) + "\n")
     return entry
@@ -145,8 +146,10 @@ def _to_tensorboard(logdir: Path, result: dict, table: str, step: int) -> None:
     "eval",
     help="score plans with NAVSIM's PDMS (v1.1) and EPDMS (v2.2): per-scene CSV, summary, table row",
     after=("plan", "reference"),
-    applies=lambda cfg: has_metric_cache(cfg)
-    and (bool(OmegaConf.select(cfg, "eval.predictions")) or OmegaConf.select(cfg, "planner.target") in TARGETS),
+    applies=lambda cfg: (
+        has_metric_cache(cfg)
+        and (bool(OmegaConf.select(cfg, "eval.predictions")) or OmegaConf.select(cfg, "planner.target") in TARGETS)
+    ),
 )
 def run_eval(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     build_references(cfg)

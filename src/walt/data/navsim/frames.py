@@ -31,6 +31,31 @@ def _transform(translation: np.ndarray, yaw: float) -> np.ndarray:
     return m
 
 
+CAMERAS = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
+
+
+def _calibration() -> dict[str, np.ndarray]:
+    """One read-only identity calibration, shared by every camera entry (a log pickles it once)."""
+    arrays = {
+        "sensor2lidar_rotation": np.eye(3),
+        "sensor2lidar_translation": np.zeros(3),
+        "cam_intrinsic": np.eye(3),
+        "distortion": np.zeros(5),
+    }
+    for a in arrays.values():
+        a.flags.writeable = False
+    return arrays
+
+
+CALIBRATION = _calibration()
+
+
+def camera_entries(log_name: str, token: str) -> dict[str, dict]:
+    """``cams`` of a frame: navsim's eight cameras, each with its image path (``<log>/<camera>/<token>.jpg``)
+    and calibration; navsim's ``Scene`` and ``AgentInput`` read these keys even when no sensor is loaded."""
+    return {name: {"data_path": f"{log_name}/{name}/{token}.jpg", **CALIBRATION} for name in CAMERAS}
+
+
 def make_frame(
     *,
     token: str,
@@ -51,7 +76,8 @@ def make_frame(
     """One 2 Hz key frame with the OpenScene keys (specs: navsim ``navsim_logs`` pickles).
 
     ``pose`` is the global rear-axle (x, y, heading); ``dynamics`` the body-frame (vx, vy, ax, ay).
-    Cameras and LiDAR are not simulated: ``cams`` is empty and ``lidar_path`` names no file.
+    Cameras and LiDAR are not simulated: ``cams`` lists navsim's eight cameras with an identity
+    calibration and image paths that no file backs, and ``lidar_path`` names no file.
     """
     x, y, yaw = (float(v) for v in pose)
     quat = yaw_quaternion(yaw)
@@ -91,7 +117,7 @@ def make_frame(
         "ego_dynamic_state": [vx, vy, ax, ay],
         "traffic_lights": list(traffic_lights or []),
         "driving_command": command_one_hot(command),
-        "cams": {},
+        "cams": camera_entries(log_name, token),
         "sample_prev": sample_prev,
         "sample_next": sample_next,
         "ego2global": ego2global,

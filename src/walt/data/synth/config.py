@@ -7,7 +7,8 @@ from dataclasses import asdict, dataclass, field
 
 from walt.data.synth.scenarios import TEMPLATES
 
-GENERATOR_VERSION = 2  # bump whenever the generator's output changes for the same config: it keys the store
+GENERATOR_VERSION = 3  # bump whenever the generator's output changes for the same config: it keys the store
+# (3: every frame lists navsim's eight cameras, which navsim's SceneLoader reads even without sensors)
 SPLITS = ("train", "val", "test")
 SCORED_SPLITS = ("val", "test")
 
