@@ -1,6 +1,9 @@
 """The stage store: hashes of exactly the determining config, atomic commits, resumable builds."""
 
 import json
+import os
+import threading
+import time
 
 import pytest
 
@@ -22,38 +25,75 @@ def test_hash_depends_on_config_and_inputs_only(tmp_path):
 def test_build_commits_atomically_and_records_a_manifest(tmp_path):
     entry = StageStore(tmp_path).entry("data", {"k": 1}, {"logs": "f00"})
     assert not entry.is_complete()
-    with entry.build() as work:
+
+    def make(work):
         (work / "out.txt").write_text("hello")
         assert not entry.path.exists()  # nothing under the final name until the build succeeds
+
+    assert entry.ensure(make) is entry
     assert entry.is_complete() and not entry.partial_path.exists()
     assert (entry.path / "out.txt").read_text() == "hello"
     manifest = entry.manifest()
     assert manifest["stage"] == "data" and manifest["hash"] == entry.hash and manifest["config"] == {"k": 1}
     assert manifest["inputs"] == {"logs": "f00"}
-    with pytest.raises(FileExistsError), entry.build():
-        pass
+    entry.ensure(lambda work: pytest.fail("a complete entry is not built again"))
 
 
 def test_interrupted_build_resumes_from_its_work_folder(tmp_path):
     entry = StageStore(tmp_path).entry("world", {"n": 3})
-    with pytest.raises(KeyboardInterrupt), entry.build() as work:
+
+    def interrupted(work):
         (work / "part-0").write_text("done")
         raise KeyboardInterrupt
-    assert not entry.is_complete() and (entry.partial_path / "part-0").exists()
-    with entry.build() as work:
+
+    def resumed(work):
         assert sorted(p.name for p in work.iterdir()) == ["part-0"]  # what the first attempt wrote is still there
         (work / "part-1").write_text("done")
+
+    with pytest.raises(KeyboardInterrupt):
+        entry.ensure(interrupted)
+    assert not entry.is_complete() and (entry.partial_path / "part-0").exists()
+    entry.ensure(resumed)
     assert sorted(p.name for p in entry.path.iterdir()) == ["part-0", "part-1", "stage.json"]
     json.loads((entry.path / "stage.json").read_text())
 
 
 def test_restart_clears_the_work_folder(tmp_path):
     entry = StageStore(tmp_path).entry("world", {"n": 4})
-    with pytest.raises(RuntimeError), entry.build() as work:
+
+    def stale(work):
         (work / "stale").write_text("x")
         raise RuntimeError
-    with entry.build(restart=True) as work:
-        assert list(work.iterdir()) == []
+
+    with pytest.raises(RuntimeError):
+        entry.ensure(stale)
+    entry.ensure(lambda work: assert_empty(work), restart=True)
+
+
+def assert_empty(folder):
+    assert list(folder.iterdir()) == []
+
+
+def test_a_run_that_waited_for_another_reuses_its_entry(tmp_path, caplog):
+    """Two runs of the same command: the second waits on the lock, says who holds it, and reuses the
+    entry the first built (it used to fail with FileExistsError)."""
+    store = StageStore(tmp_path)
+    built, started = [], threading.Event()
+
+    def slow(work):
+        started.set()
+        time.sleep(1.0)
+        (work / "out").write_text("first")
+        built.append("first")
+
+    first = threading.Thread(target=lambda: store.entry("world", {"n": 5}).ensure(slow))
+    first.start()
+    started.wait(10)
+    with caplog.at_level("INFO"):
+        again = store.entry("world", {"n": 5}).ensure(lambda work: built.append("second"))
+    first.join()
+    assert built == ["first"] and (again.path / "out").read_text() == "first"
+    assert f"is being built by PID {os.getpid()}" in caplog.text and "reusing it" in caplog.text
 
 
 def test_registry(monkeypatch):
@@ -67,7 +107,7 @@ def test_registry(monkeypatch):
         lambda cfg, ctx: {}
     )
     order = reg.chain()
-    shipped = ["world", "data", "world_model", "tokens", "tokenizer", "planner", "reference", "eval"]
+    shipped = ["world", "data", "world_model", "tokens", "tokenizer", "planner", "plan", "reference", "eval"]
     assert [n for n in order if n in shipped] == shipped and order[-2:] == ["extra", "early"]  # ties: registered first
     for s in order:  # every stage runs after the stages it reads
         assert all(order.index(a) < order.index(s) for a in reg.STAGES[s].after), s

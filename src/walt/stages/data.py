@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+from pathlib import Path
 from typing import Any
 
 from hydra.utils import instantiate
@@ -72,12 +73,14 @@ def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     logs = {name: [(e.name, *e.fingerprint) for e in s.index.logs] for name, s in splits.items()}
     key = {k: data_cfg[k] for k in SCENE_KEYS} | {"index_version": INDEX_VERSION, "behavior_rule": RULE_VERSION}
     entry = ctx.store.entry("data", key, {"logs": config_hash(logs)})
-    if not entry.is_complete():
-        with entry.build() as work:
-            summary = summarize(splits)
-            atomic_write_json(work / "summary.json", summary)
-            (work / "summary.md").write_text(summary_markdown(summary))
-            plot_summary(splits, work / "summary.png")
+
+    def make(work: Path) -> None:
+        summary = summarize(splits)
+        atomic_write_json(work / "summary.json", summary)
+        (work / "summary.md").write_text(summary_markdown(summary))
+        plot_summary(splits, work / "summary.png")
+
+    entry.ensure(make)
     summary = json.loads((entry.path / "summary.json").read_text())
     for name in ("summary.md", "summary.png"):
         shutil.copy2(entry.path / name, ctx.output_dir / f"data_{name}")

@@ -108,10 +108,20 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
     if isinstance(agent, StageEntry):  # this experiment's planner: the plans of stage plan
         planned = build_plans(cfg, str(cfg.eval.split))
         plans, stamped["plan"] = load_predictions(planned.file(PLANS)), planned.hash
-    with entry.build() as work:
+
+    def make(work: Path) -> None:
         extra = 0
         if isinstance(plans, dict):
-            extra = len(set(plans) - set(paths))
+            unknown = sorted(set(plans) - set(paths))
+            extra = len(unknown)
+            if unknown:
+                log.warning(
+                    "%s: %d plan(s) for scenes that are not in split %s (e.g. %s) are not scored",
+                    name,
+                    extra,
+                    cfg.eval.split,
+                    ", ".join(unknown[:3]),
+                )
             missing = sorted(set(paths) - set(plans))
             if missing:
                 raise ValueError(f"{len(missing)} scene(s) of split {cfg.eval.split} have no plan, e.g. {missing[:3]}")
@@ -128,7 +138,8 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
         summary = _summary(rows, vs, {"agent": name, "predictions_not_scored": extra} | _stamp(cfg, paths, stamped))
         atomic_write_json(work / SUMMARY, summary)
         atomic_write_text(work / "row.md", table_header(vs) + "\n" + _table_row(name, summary, vs) + "\n")
-    return entry
+
+    return entry.ensure(make)
 
 
 def _to_tensorboard(logdir: Path, result: dict, table: str, step: int) -> None:

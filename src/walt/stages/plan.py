@@ -71,7 +71,8 @@ def build_plans(cfg: DictConfig, split: str) -> StageEntry:
     datamodule = instantiate(cfg.data, splits=only_splits(cfg, split))
     datamodule.setup()
     dataset = datamodule.dataset(split)
-    with entry.build() as work:
+
+    def make(work: Path) -> None:
         started = time.perf_counter()
         plans = plan_split(task, dataset, int(cfg.plan.batch_size), bool(cfg.plan.progress))
         seconds = time.perf_counter() - started
@@ -87,7 +88,8 @@ def build_plans(cfg: DictConfig, split: str) -> StageEntry:
                 "plan_ms_per_scene": round(1e3 * seconds / max(len(dataset), 1), 3),
             },
         )
-    return entry
+
+    return entry.ensure(make)
 
 
 def adapter_commands(plans: Path) -> str:

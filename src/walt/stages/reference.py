@@ -70,7 +70,8 @@ def build_references(cfg: DictConfig) -> StageEntry:
         return entry
     paths = metric_cache_paths(split_metric_cache(cfg))
     maps = Path(cfg.eval.maps) if cfg.eval.maps else None
-    with entry.build() as work:
+
+    def make(work: Path) -> None:
         refs = compute_references(
             paths, work / "chunks", maps, available_workers(cfg.eval.workers), bool(cfg.eval.progress)
         )
@@ -88,7 +89,8 @@ def build_references(cfg: DictConfig) -> StageEntry:
             },
         )
         shutil.rmtree(work / "chunks")
-    return entry
+
+    return entry.ensure(make)
 
 
 @register_stage(

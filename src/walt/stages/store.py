@@ -4,8 +4,9 @@ A stage output is keyed by the hash of exactly the config that determines it and
 of the stage outputs it consumes, so every run, variant and seed that needs the same output
 shares one copy. A folder is built under ``<hash>.partial/`` (kept across interruptions, so a
 stage can resume from what it already wrote) and renamed to ``<hash>/`` only once complete, with
-``stage.json`` recording what made it. An exclusive lock keeps two processes from building the
-same entry at once.
+``stage.json`` recording what made it (``StageEntry.ensure``). An exclusive lock keeps two processes
+from building the same entry at once: the one that waited says which process holds the lock and
+reuses the entry the other built.
 """
 
 from __future__ import annotations
@@ -13,10 +14,13 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import logging
 import os
 import shutil
+import socket
+import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +28,7 @@ from walt import __version__
 from walt.utils.hashing import canonical_json, config_hash
 from walt.utils.io import atomic_write_json
 
+log = logging.getLogger(__name__)
 MANIFEST = "stage.json"
 # The files a stage entry may hold, named once: every reader goes through StageEntry's accessors.
 METRICS = "metrics.json"  # what the stage measured (every stage that trains or scores)
@@ -95,45 +100,85 @@ class StageEntry:
             raise FileNotFoundError(f"{path} is missing: the {self.stage} entry {self.hash} is incomplete")
         return json.loads(path.read_text())
 
-    @contextlib.contextmanager
-    def build(self, restart: bool = False) -> Iterator[Path]:
-        """Yield the work folder; on success it becomes ``self.path`` with its manifest.
+    def ensure(self, make: Callable[[Path], object], restart: bool = False) -> StageEntry:
+        """Build the entry with ``make(work)`` unless it is complete; returns the entry.
 
-        The work folder keeps what an interrupted earlier build wrote (``restart=True`` clears it).
-        On an exception it is left in place for the next attempt.
+        ``work`` is ``<hash>.partial/``: it keeps what an interrupted earlier build wrote
+        (``restart=True`` clears it), and becomes ``self.path`` with its manifest once ``make`` returns;
+        on an exception it is left in place for the next attempt. Builds of one entry take turns
+        under an exclusive lock (a waiting run says which process holds it), and a run that waited
+        while another built the entry reuses that entry.
         """
+        if self.is_complete():
+            return self
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if secondary_rank():  # a DDP rank started by its launcher: rank 0 holds the lock and finalises
             self.partial_path.mkdir(parents=True, exist_ok=True)
-            yield self.partial_path
-            return
-        with open(self._lock_path, "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+            make(self.partial_path)
+            return self
+        with self._locked():
+            if self.is_complete():
+                log.info("%s was built by another run while this one waited: reusing it", self.path)
+                return self
+            if restart and self.partial_path.exists():
+                shutil.rmtree(self.partial_path)
+            self.partial_path.mkdir(exist_ok=True)
+            started = time.time()
+            make(self.partial_path)
+            atomic_write_json(
+                self.partial_path / MANIFEST,
+                {
+                    "stage": self.stage,
+                    "hash": self.hash,
+                    "config": self.config,
+                    "inputs": self.inputs,
+                    "walt_version": __version__,
+                    "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    "build_seconds": round(time.time() - started, 3),
+                },
+            )
+            if self.path.exists():  # an incomplete leftover without manifest
+                shutil.rmtree(self.path)
+            os.replace(self.partial_path, self.path)
+        return self
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[None]:
+        """Hold the entry's exclusive lock (``<hash>.lock``, which records its holder); while another
+        process holds it, say who and since when, then wait."""
+        with open(self._lock_path, "a+") as lock:
             try:
-                if self.is_complete():
-                    raise FileExistsError(f"{self.path} is already complete")
-                if restart and self.partial_path.exists():
-                    shutil.rmtree(self.partial_path)
-                self.partial_path.mkdir(exist_ok=True)
-                started = time.time()
-                yield self.partial_path
-                atomic_write_json(
-                    self.partial_path / MANIFEST,
-                    {
-                        "stage": self.stage,
-                        "hash": self.hash,
-                        "config": self.config,
-                        "inputs": self.inputs,
-                        "walt_version": __version__,
-                        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                        "build_seconds": round(time.time() - started, 3),
-                    },
-                )
-                if self.path.exists():  # an incomplete leftover without manifest
-                    shutil.rmtree(self.path)
-                os.replace(self.partial_path, self.path)
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                lock.seek(0)
+                log.warning("%s is being built by %s: waiting for it", self.path, describe_holder(lock.read()))
+                fcntl.flock(lock, fcntl.LOCK_EX)
+            lock.seek(0)
+            lock.truncate()
+            holder = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+            lock.write(json.dumps(holder | {"command": " ".join(sys.argv)}))
+            lock.flush()
+            try:
+                yield
             finally:
                 fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def describe_holder(record: str) -> str:
+    """Who holds a lock, from what its holder wrote into the lock file."""
+    try:
+        h = json.loads(record)
+    except json.JSONDecodeError:
+        return "another process"
+    text = f"PID {h['pid']} on {h['host']} since {h['since']} ({h.get('command', '?')})"
+    if h["host"] == socket.gethostname():
+        try:
+            os.kill(int(h["pid"]), 0)
+        except ProcessLookupError:
+            text += "; that process has exited, so a process it started still holds the lock (ps -ef to find it)"
+        except PermissionError:
+            pass
+    return text
 
 
 class StageStore:

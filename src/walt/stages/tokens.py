@@ -195,8 +195,7 @@ def run_tokens(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     entry = tokens_entry(cfg.paths.store, cfg)
     if not entry.is_complete():
         encoder = load_encoder(wm.export)
-        with entry.build() as work:
-            encode_splits(encoder, bev_dir, work, cfg, str(cfg.world_model.name), wm.hash)
+        entry.ensure(lambda work: encode_splits(encoder, bev_dir, work, cfg, str(cfg.world_model.name), wm.hash))
     store = TokenStore(entry.path, wm.hash)
     size = sum((entry.path / s["file"]).stat().st_size for s in store.manifest["shards"])
     log.info(

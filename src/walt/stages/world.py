@@ -81,7 +81,8 @@ def run_world(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     entry = ctx.store.entry("world", world.key())
     if not entry.is_complete():
         log.info("generating the embedded world into %s", entry.partial_path)
-        with entry.build() as work:
+
+        def make(work: Path) -> None:
             result = generate(world, work)
             summary = {
                 "seconds": result["seconds"],
@@ -89,6 +90,8 @@ def run_world(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
                 "splits": summarize_world(result["logs"]),
             }
             atomic_write_json(work / "world.json", summary)
+
+        entry.ensure(make)
     summary = json.loads((entry.path / "world.json").read_text())
     for split, s in summary["splits"].items():
         log.info("world %s: %d logs, %d scenes, behaviour %s", split, s["logs"], s["scenes"], s["behavior"])

@@ -51,7 +51,8 @@ def ensure_bev(cfg: DictConfig, ctx: StageContext) -> Path:
     entry = bev_entry(cfg.paths.store, cfg)
     if not entry.is_complete():
         datamodule = instantiate(cfg.data, token_store=None, token_store_hash=None)
-        with entry.build() as work:
+
+        def make(work: Path) -> None:
             for name, split in datamodule.build_splits().items():
                 render_split(
                     split.index,
@@ -63,6 +64,8 @@ def ensure_bev(cfg: DictConfig, ctx: StageContext) -> Path:
                     workers=int(cfg.world_model.workers),
                     progress=bool(cfg.world_model.progress),
                 )
+
+        entry.ensure(make)
     return entry.path
 
 
