@@ -1,5 +1,5 @@
-# Only what a training stage cannot do without: its checkpoint (resume, reload, export).
+# Only what a training stage cannot do without: the best-epoch checkpoint of a stage that selects one
+# (last.ckpt, for resuming, is always written).
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
-  save_last: true
-  save_top_k: 0
+  save_last: false

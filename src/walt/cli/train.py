@@ -116,9 +116,18 @@ def user_errors() -> tuple[type[BaseException], ...]:
     from walt.data.navsim.pickle_io import UnsafePickleError
     from walt.data.token_store import TokenStoreError
     from walt.eval.scene import ScoringError
+    from walt.tasks.callbacks import NonFiniteError
     from walt.utils.config import ConfigError
 
-    return ConfigError, TokenStoreError, LogFormatError, UnsafePickleError, ScoringError, FileNotFoundError
+    return (
+        ConfigError,
+        TokenStoreError,
+        LogFormatError,
+        UnsafePickleError,
+        ScoringError,
+        NonFiniteError,
+        FileNotFoundError,
+    )
 
 
 @contextlib.contextmanager

@@ -26,9 +26,16 @@ def load_predictions(path: str | Path) -> dict[str, np.ndarray]:
         raise ValueError(f"{path}: predictions must be a dict {{token: (8, 3) poses}}, got {type(obj).__name__}")
     out = {}
     for token, poses in obj.items():
-        poses = np.asarray(poses, dtype=np.float64)
-        if poses.shape != (8, 3) or not np.isfinite(poses).all():
-            raise ValueError(f"{path}: scene {token}: expected finite (8, 3) poses, got shape {poses.shape}")
+        try:
+            poses = np.asarray(poses, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: scene {token}: the poses are not numbers ({err})") from None
+        if poses.shape != (8, 3):
+            raise ValueError(f"{path}: scene {token}: expected (8, 3) poses, got shape {poses.shape}")
+        if not np.isfinite(poses).all():
+            raise ValueError(
+                f"{path}: scene {token}: the poses are not finite ({int((~np.isfinite(poses)).sum())} values)"
+            )
         out[str(token)] = poses
     return out
 

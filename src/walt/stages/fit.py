@@ -10,6 +10,7 @@ only what differs: how to build its data and task, what to monitor and what to s
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -47,21 +48,23 @@ def numerics(cfg: DictConfig) -> dict:
 
 
 def callbacks(cfg: DictConfig, work: Path, monitor: str | None) -> list:
-    """The configured callbacks; ``model_checkpoint`` writes into ``work/checkpoints`` (best by
-    ``monitor`` when the stage selects, else only ``last.ckpt``)."""
-    out = []
+    """The stage's callbacks: ``ResumeCheckpoint`` (``work/checkpoints/last.ckpt`` after every epoch,
+    what an interrupted stage resumes from), then the configured ones; ``model_checkpoint`` keeps the
+    best epoch by ``monitor`` where the stage selects one (``best.ckpt``) and is left out otherwise."""
+    from walt.tasks.callbacks import ResumeCheckpoint, StopOnNonFinite
+
+    out = [StopOnNonFinite(), ResumeCheckpoint(work / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt")]
     for name, spec in (OmegaConf.select(cfg, "callbacks") or {}).items():
         if spec is None:
             continue
         if name == "model_checkpoint":
-            select = (
-                {"monitor": monitor, "mode": "min", "save_top_k": 1, "filename": BEST_CHECKPOINT} if monitor else {}
-            )
-            out.append(instantiate(spec, dirpath=str(work / CHECKPOINTS), **select))
+            if monitor:
+                select = {"monitor": monitor, "mode": "min", "save_top_k": 1, "filename": BEST_CHECKPOINT}
+                out.append(instantiate(spec, dirpath=str(work / CHECKPOINTS), save_last=False, **select))
         else:
             out.append(instantiate(spec))
-    if not any(type(c).__name__ == "ModelCheckpoint" for c in out):
-        raise ValueError("callbacks.model_checkpoint is required: a training stage resumes from its last.ckpt")
+    if monitor and not any(type(c).__name__ == "ModelCheckpoint" for c in out):
+        raise ConfigError(f"callbacks.model_checkpoint is required: this stage keeps its best epoch by {monitor}")
     return out
 
 
@@ -84,7 +87,7 @@ def fit_in_entry(
     ranks does)."""
     import lightning as L
 
-    from walt.tasks.callbacks import DestroyProcessGroupAtExit
+    from walt.tasks.callbacks import DestroyProcessGroupAtExit, resume_from
 
     L.seed_everything(int(seed), workers=True)
     datamodule, task = build()
@@ -95,28 +98,45 @@ def fit_in_entry(
         task.compile_networks()
     logger_cfg = OmegaConf.select(cfg, "logger")
     logger = instantiate(logger_cfg, version=name) if logger_cfg else False
+    stage_callbacks = callbacks(cfg, work, monitor)
     trainer = instantiate(
         cfg.trainer,
+        enable_checkpointing=monitor is not None,  # no checkpoint of Lightning's own beside last.ckpt
         max_epochs=int(train["epochs"]),
         check_val_every_n_epoch=int(train.get("val_every", 1)),
         **({} if validates else {"limit_val_batches": 0}),
         default_root_dir=str(work),
         logger=logger,
-        callbacks=[*callbacks(cfg, work, monitor), *extra_callbacks, DestroyProcessGroupAtExit()],
+        callbacks=[*stage_callbacks, *extra_callbacks, DestroyProcessGroupAtExit()],
     )
     last = work / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt"
+    resume = resume_from(last) if not secondary_rank() else (last if last.is_file() else None)
     started = time.perf_counter()
-    trainer.fit(task, datamodule, ckpt_path=str(last) if last.is_file() else None)
+    trainer.fit(task, datamodule, ckpt_path=str(resume) if resume else None)
     if not trainer.is_global_zero:  # DDP ranks > 0 started by the launcher stop here
         return None
     seconds = time.perf_counter() - started
-    kept = trainer.checkpoint_callback.best_model_path if monitor else last
+    kept = trainer.checkpoint_callback.best_model_path if monitor else (last if last.is_file() else resume)
     final = type(task).load_from_checkpoint(kept, map_location="cpu")
     return Fitted(trainer, datamodule, final, seconds, work)
 
 
+def non_finite(values: Any, prefix: str = "") -> list[str]:
+    """The keys of the non-finite numbers in a (nested) mapping of metrics."""
+    if isinstance(values, dict):
+        return [k for key, v in values.items() for k in non_finite(v, f"{prefix}{key}/")]
+    if isinstance(values, float) and not math.isfinite(values):
+        return [f"{prefix.rstrip('/')}={values}"]
+    return []
+
+
 def write_metrics(fitted: Fitted, epochs: int, **stage_metrics) -> dict:
-    """``metrics.json``: what every training stage records, and what this one adds."""
+    """``metrics.json``: what every training stage records, and what this one adds. Non-finite metrics
+    are an error: such an entry is never marked complete (a rerun trains it again)."""
+    from walt.tasks.callbacks import NonFiniteError
+
+    if bad := non_finite(stage_metrics):
+        raise NonFiniteError(f"{fitted.work}: non-finite metrics {', '.join(bad[:5])}; the entry is not finalised")
     n_train = len(fitted.datamodule.dataset("train"))
     result = {
         "epochs": int(epochs),
@@ -132,9 +152,7 @@ def write_metrics(fitted: Fitted, epochs: int, **stage_metrics) -> dict:
 def ensure_built(entry: StageEntry, build: Callable[[Path], object]) -> dict:
     """Build ``entry`` with ``build(work)`` unless it is complete; its ``metrics.json`` (``{}`` on a
     DDP rank other than 0, which only takes part in the fit)."""
-    if not entry.is_complete():
-        with entry.build() as work:
-            build(work)
+    entry.ensure(build)
     if secondary_rank():
         return {}
     return entry.metrics()

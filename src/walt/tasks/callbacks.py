@@ -31,6 +31,72 @@ class DestroyProcessGroupAtExit(Callback):
             atexit.register(_destroy_process_group)
 
 
+class ResumeCheckpoint(Callback):
+    """Write ``last.ckpt`` after every training epoch (after its validation), atomically: to a temporary
+    name, then renamed over the previous one, which is kept as ``previous.ckpt``. A stage killed at any
+    moment resumes from the last finished epoch (``resume_from``); a checkpoint Lightning saves only
+    when training ends (``ModelCheckpoint(save_top_k=0, save_last=True)``) would lose every epoch."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.previous = self.path.with_name(PREVIOUS)
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        trainer.save_checkpoint(tmp)  # every rank takes part; rank 0 writes
+        if trainer.is_global_zero:
+            if self.path.exists():
+                os.replace(self.path, self.previous)
+            os.replace(tmp, self.path)
+        trainer.strategy.barrier("walt_resume_checkpoint")
+
+
+PREVIOUS = "previous.ckpt"
+
+
+class NonFiniteError(ValueError):
+    """Training or its metrics went non-finite: the message names the task, the batch and its scenes."""
+
+
+class StopOnNonFinite(Callback):
+    """Stop at the first non-finite training loss, naming the epoch, the batch and its first scenes
+    (nothing after it is trained, and the stage's entry is not finalised)."""
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        loss = outputs.get("loss") if isinstance(outputs, dict) else outputs
+        if loss is None or bool(torch.isfinite(loss.detach()).all()):
+            return
+        scenes = list(batch.get("scene_token", []))[:3] if isinstance(batch, dict) else []
+        where = f", scenes {', '.join(scenes)}" if scenes else ""
+        raise NonFiniteError(
+            f"{type(pl_module).__name__}: the training loss is {float(loss.detach().float().mean())} at epoch "
+            f"{trainer.current_epoch}, batch {batch_idx}{where}; if it reads world-model tokens, check them "
+            "(walt-cache verify <token store>) and rebuild a damaged store"
+        )
+
+
+def resume_from(path: str | os.PathLike) -> Path | None:
+    """The checkpoint to resume from: ``last.ckpt`` or, if it cannot be read, the ``previous.ckpt``
+    before it (an unreadable file is moved aside to ``<name>.unreadable``, with a warning naming it);
+    ``None`` when there is none (the stage starts from scratch)."""
+    import logging
+
+    path = Path(path)
+    for candidate in (path, path.with_name(PREVIOUS)):
+        if not candidate.is_file():
+            continue
+        try:
+            torch.load(candidate, map_location="cpu", weights_only=False, mmap=True)
+            return candidate
+        except Exception as err:  # a truncated or damaged file: torch names no path, so say which
+            aside = candidate.with_name(candidate.name + ".unreadable")
+            os.replace(candidate, aside)
+            logging.getLogger(__name__).warning(
+                "%s cannot be read (%s: %s); moved aside to %s", candidate, type(err).__name__, err, aside
+            )
+    return None
+
+
 class PlanWriter(BasePredictionWriter):
     """Write ``trainer.predict``'s plans as one ``{scene token: (8, 3) float32 poses}`` pickle.
 
