@@ -6,6 +6,7 @@ BIN := $(VENV)/bin
 # with pip pointed at the index of their CUDA version (PIP_INDEX_URL / PIP_EXTRA_INDEX_URL).
 TORCH_SPEC ?= torch==2.13.0
 PYTEST_ARGS ?=
+PYTEST_WORKERS ?= 2   # test processes (pytest-xdist); 0 runs the suite in this process
 
 .PHONY: help install test lint format run clean
 
@@ -24,7 +25,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 install: $(VENV)/.installed  ## make .venv: torch first, then walt (editable) with the dev tools
 
 test: install  ## run the whole test suite (DDP tests included), slowest durations last
-	$(BIN)/python -m pytest --durations=15 $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) --durations=15 $(PYTEST_ARGS)
 
 lint: install  ## ruff
 	$(BIN)/ruff check src tests experiments

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
 import numpy as np
+from lightning.pytorch import Callback
 
 import walt.navsim_agent
 from walt.data.navsim import write_log
@@ -125,3 +128,15 @@ def navsim_stand_ins(tmp_path: Path, v1: bool = False) -> Path:
         walt.navsim_agent.__file__, root / "navsim" / "agents" / "walt_navsim_agent.py"
     )  # as the README copies it
     return root
+
+
+class KillDuring(Callback):
+    """SIGKILL this process while ``task`` (a training task's class name) trains, after the first batch
+    of ``epoch``: a job killed in the middle of a stage, as ``kill -9`` or the OOM killer would."""
+
+    def __init__(self, task: str, epoch: int = 1):
+        self.task, self.epoch = task, int(epoch)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if type(pl_module).__name__ == self.task and trainer.current_epoch == self.epoch and batch_idx == 0:
+            os.kill(os.getpid(), signal.SIGKILL)

@@ -1,0 +1,181 @@
+"""Faults the project runs on itself, at the tiny scale: a job killed in the middle of each training
+stage, a damaged checkpoint, a killed world generation, two identical commands at once. Each must end
+with the result of an uninterrupted run (or a named error), never a hang: every command runs under a
+timeout."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from walt._conf import config_dir
+
+from helpers import walt_train
+
+TESTS = Path(__file__).resolve().parent
+TIMEOUT = 300
+QUIET = [
+    "scale=tiny",
+    "world.progress=false",
+    "world_model.progress=false",
+    "data.progress=false",
+    "eval.progress=false",
+    "plan.progress=false",
+    "trainer.enable_progress_bar=false",
+]
+
+
+def _exe(name: str) -> str:
+    return shutil.which(name) or str(Path(sys.executable).parent / name)
+
+
+def _run(root: Path, *args: str, app: str = "walt-train") -> subprocess.CompletedProcess:
+    env = os.environ | {"PYTHONPATH": os.pathsep.join(filter(None, [str(TESTS), os.environ.get("PYTHONPATH")]))}
+    cmd = [_exe(app), *args, *QUIET]
+    return subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=TIMEOUT, env=env)
+
+
+def _kill_in(task: str) -> str:
+    return f"+callbacks.kill={{_target_:helpers.KillDuring,task:{task},epoch:1}}"
+
+
+def _cfg(root: Path, *overrides: str):
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        return compose("train", overrides=[f"paths.root={root / 'walt-outputs'}", "scale=tiny", *overrides])
+
+
+def _entries(root: Path) -> dict[str, Path]:
+    """The world model, tokenizer and planner entries of ``experiment=walt`` in ``root``'s store."""
+    from walt.stages.planner import planner_entry
+    from walt.stages.tokenizer import tokenizer_entry
+    from walt.stages.world_model import world_model_entry
+
+    cfg = _cfg(root, "experiment=walt")
+    store = cfg.paths.store
+    return {
+        "world_model": world_model_entry(store, cfg).path,
+        "tokenizer": tokenizer_entry(store, cfg).path,
+        "planner": planner_entry(store, cfg).path,
+    }
+
+
+def _weights(entry: Path, stage: str) -> dict[str, torch.Tensor]:
+    file = {"world_model": "encoder.pt", "tokenizer": "tokenizer.pt", "planner": "checkpoints/last.ckpt"}[stage]
+    return torch.load(entry / file, map_location="cpu", weights_only=False)["state_dict"]
+
+
+@pytest.mark.slow
+def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weights(tiny_root, tmp_path, caplog):
+    walt_train(tiny_root, "experiment=walt")  # the uninterrupted run
+    reference = _entries(tiny_root)
+    root = tmp_path
+    logs = []
+    for task, stage in (("WorldModelTask", "world_model"), ("TokenizerTask", "tokenizer"), ("PlannerTask", "planner")):
+        out = _run(root, "experiment=walt", _kill_in(task))  # resumes the stage killed before, kills this one
+        logs.append(out.stdout + out.stderr)
+        assert out.returncode == -signal.SIGKILL, out.stderr[-3000:]
+        entry = _entries(root)[stage]
+        last = entry.with_name(entry.name + ".partial") / "checkpoints" / "last.ckpt"
+        assert last.is_file() and not entry.exists(), f"{stage}: no checkpoint of its finished epoch"
+        if stage == "tokenizer":  # a damaged checkpoint is named, moved aside, and training restarts
+            last.write_bytes(last.read_bytes()[:1000])
+    out = _run(root, "experiment=walt")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "cannot be read" in logs[2] and "last.ckpt" in logs[2] and "moved aside" in logs[2]
+    resumed = _entries(root)
+    for stage in reference:
+        a, b = _weights(reference[stage], stage), _weights(resumed[stage], stage)
+        assert a.keys() == b.keys()
+        for name in a:
+            assert torch.allclose(a[name].float(), b[name].float(), atol=1e-6), f"{stage}: {name}"
+
+
+def test_a_killed_world_generation_leaves_no_worker_and_resumes(tmp_path):
+    """The pool's workers die with the killed command, so nothing holds the entry's lock: the rerun
+    neither waits nor fails, and finishes the world."""
+    more = ["world.logs={train:24,val:6,test:6}", "world.workers=2"]
+    env = os.environ.copy()
+    proc = subprocess.Popen(
+        [_exe("walt-synth"), *more, *QUIET], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env
+    )
+    world = tmp_path / "walt-outputs" / "store" / "world"
+    deadline = time.monotonic() + 120
+    while not any(world.glob("*.partial/navsim_logs/train/*.pkl")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    out = _run(tmp_path, *more, app="walt-synth")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert [p.name for p in world.iterdir() if p.is_dir()] and not list(world.glob("*.partial"))
+    assert "is being built by" not in out.stderr  # nothing was left holding the lock
+
+
+def test_two_identical_commands_at_once_share_one_build(tmp_path):
+    """Both succeed; the one that waited says who it waited for and reuses the other's entry."""
+    env = os.environ.copy()
+    cmd = [_exe("walt-synth"), *QUIET]
+    pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT, "text": True}
+    procs = [subprocess.Popen(cmd, cwd=tmp_path, env=env, **pipes) for _ in range(2)]
+    errs = [p.communicate(timeout=TIMEOUT)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errs
+    assert sum("reusing it" in e for e in errs) == 1 and sum("is being built by PID" in e for e in errs) == 1
+    world = tmp_path / "walt-outputs" / "store" / "world"
+    assert len([p for p in world.iterdir() if p.is_dir()]) == 1
+
+
+def test_non_finite_tokens_stop_training_with_a_named_error_and_nothing_is_finalised(pipeline, tmp_path):
+    """NaN rows in an intact (checksummed) store: Stage 2 stops at the first non-finite loss, naming the
+    batch's scenes and what to check, and leaves no complete entry that a rerun would reuse."""
+    import json
+
+    import numpy as np
+
+    from walt.data.token_store import sha256_file
+    from walt.stages.planner import planner_entry
+
+    source, _ = pipeline
+    for stage in ("world", "bev", "world_model", "tokens", "data"):  # the tiny world and tokens, copied
+        shutil.copytree(source / "walt-outputs" / "store" / stage, tmp_path / "walt-outputs" / "store" / stage)
+    (store,) = [p for p in (tmp_path / "walt-outputs" / "store" / "tokens").iterdir() if p.is_dir()]
+    manifest = json.loads((store / "manifest.json").read_text())
+    shard = manifest["shards"][0]
+    rows = np.load(store / shard["file"])
+    rows[:5] = np.nan
+    np.save(store / shard["file"], rows)
+    shard["sha256"] = sha256_file(store / shard["file"])
+    (store / "manifest.json").write_text(json.dumps(manifest))
+    out = _run(tmp_path, "experiment=raw", "stage=planner")
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-3000:]
+    assert "PlannerTask: the training loss is nan at epoch 0" in out.stderr and "walt-cache verify" in out.stderr
+    assert not planner_entry(
+        _cfg(tmp_path, "experiment=raw").paths.store, _cfg(tmp_path, "experiment=raw")
+    ).is_complete()
+
+
+def test_bad_predictions_name_the_file_the_scene_and_the_problem(tmp_path):
+    import pickle
+
+    import numpy as np
+
+    from walt.eval.predictions import load_predictions
+
+    good = np.zeros((8, 3))
+    cases = {
+        "strings": ({"s1": [["a", "b", "c"]] * 8}, "scene s1: the poses are not numbers"),
+        "shape": ({"s2": np.zeros((7, 3))}, r"scene s2: expected \(8, 3\) poses, got shape \(7, 3\)"),
+        "nan": ({"s3": np.where(np.eye(8, 3) > 0, np.nan, good)}, "scene s3: the poses are not finite"),
+    }
+    for name, (plans, message) in cases.items():
+        path = tmp_path / f"{name}.pkl"
+        path.write_bytes(pickle.dumps(plans))
+        with pytest.raises(ValueError, match=f"{name}.pkl: {message}"):
+            load_predictions(path)
