@@ -99,6 +99,65 @@ def test_corruption_is_detected_and_named(tmp_path):
         TokenStore(tmp_path)
 
 
+def test_a_store_is_checked_when_opened_not_only_by_verify(tmp_path):
+    """Every corruption that used to train silently is an error naming the file when the store opens."""
+    tokens, values = _rows(30)
+    write_token_store(
+        tmp_path / "ok", [(tokens, values)], ["all"], name="test", config_hash="h1", token_shape=(4, 3), shard_rows=10
+    )
+    TokenStore(tmp_path / "ok")  # the first open checks every shard and remembers it
+    assert set(json.loads((tmp_path / "ok" / "verified.json").read_text())) == {f"tokens-0000{i}.npy" for i in range(3)}
+
+    def damaged(name, damage):
+        root = tmp_path / name
+        shutil.copytree(tmp_path / "ok", root)
+        manifest = json.loads((root / "manifest.json").read_text())
+        damage(root, manifest)
+        (root / "manifest.json").write_text(json.dumps(manifest))
+        return root
+
+    def flip(root, manifest):  # same size, other bytes
+        data = bytearray((root / "tokens-00001.npy").read_bytes())
+        data[-5] ^= 0xFF
+        (root / "tokens-00001.npy").write_bytes(bytes(data))
+
+    def swap_shards(root, manifest):
+        a, b = root / "tokens-00000.npy", root / "tokens-00001.npy"
+        tmp = root / "x.npy"
+        a.rename(tmp), b.rename(a), tmp.rename(b)
+
+    def swap_rows(root, manifest):
+        m = manifest["tokens"]
+        m["tok0001"], m["tok0002"] = m["tok0002"], m["tok0001"]
+
+    def duplicate_row(root, manifest):
+        manifest["tokens"]["tok0003"] = manifest["tokens"]["tok0004"]
+
+    def row_outside(root, manifest):
+        manifest["tokens"]["tok0005"] = 10**6
+
+    def negative_row(root, manifest):
+        manifest["tokens"]["tok0005"] = -1
+
+    def split_outside(root, manifest):
+        manifest["split_rows"] = {"all": [0, 31]}
+
+    cases = {
+        "flip": (flip, r"tokens-00001\.npy: checksum mismatch"),
+        "swap_shards": (swap_shards, r"tokens-0000[01]\.npy: checksum mismatch"),
+        "swap_rows": (swap_rows, "the row map is not the one written"),
+        "duplicate_row": (duplicate_row, "row 4 belongs to 2 scenes"),
+        "row_outside": (row_outside, "scene tok0005 maps to row 1000000, outside the 30 rows"),
+        "negative_row": (negative_row, "scene tok0005 maps to row -1"),
+        "split_outside": (split_outside, r"split all spans rows \[0, 31\)"),
+    }
+    for name, (damage, message) in cases.items():
+        root = damaged(name, damage)
+        with pytest.raises(TokenStoreError, match=message):
+            TokenStore(root)
+        assert str(root) in str(pytest.raises(TokenStoreError, TokenStore, root).value)
+
+
 def test_bad_rows_are_refused(tmp_path):
     w = _writer(tmp_path)
     with pytest.raises(TokenStoreError, match=r"expected 2 rows of tokens \(4, 3\)"):

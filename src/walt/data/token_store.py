@@ -7,15 +7,21 @@ A directory with ``manifest.json`` and float16 ``.npy`` shards, read through mem
      "splits": [str], "dtype": "float16", "token_shape": [M, d_w], "grid": [h, w] | null,
      "storage": {"pool": null | "mean" | "avg<h>x<w>", "source_tokens": [M0, d_w]},
      "rows": N, "shards": [{"file": "tokens-00000.npy", "rows": [start, end], "sha256": hex}],
-     "tokens": {scene_token: row}, "split_rows": {split: [start, end]}}
+     "tokens": {scene_token: row}, "row_map_sha256": hex, "split_rows": {split: [start, end]}}
 
 Writers append rows shard by shard; each shard is written atomically and recorded in
 ``progress.json`` with its sha256 and scene tokens, so an interrupted write resumes after the
 last complete shard without duplicate or missing rows. The manifest is written last.
+
+Opening a store checks it before any row is read: the row map must be a bijection onto the rows and
+match the digest the writer recorded, split ranges must lie inside the rows, and every shard's
+sha256 must match (computed on first use and remembered in ``verified.json`` by size, mtime and
+inode, so it is paid once). Anything else is a ``TokenStoreError`` naming the file or the scene.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from collections.abc import Iterable, Sequence
@@ -28,6 +34,7 @@ from walt.utils.io import atomic_open, atomic_write_json
 FORMAT = "walt-token-store"
 VERSION = 1
 MANIFEST, PROGRESS = "manifest.json", "progress.json"
+VERIFIED = "verified.json"  # shards whose sha256 was checked, by size and mtime: checked once, not per run
 SHARD_BYTES = 1 << 30
 
 
@@ -177,9 +184,16 @@ class TokenStoreWriter:
             "shards": [{k: s[k] for k in ("file", "rows", "sha256")} for s in self.shards],
             "split_rows": self.split_rows,
             "tokens": mapping,
+            "row_map_sha256": row_map_digest(mapping),
         }
         atomic_write_json(self.root / MANIFEST, manifest)
         return self.root / MANIFEST
+
+
+def row_map_digest(mapping: dict[str, int]) -> str:
+    """sha256 of the scene tokens in row order: what a changed scene -> row entry is caught by."""
+    ordered = sorted(mapping, key=mapping.__getitem__)
+    return hashlib.sha256("\n".join(ordered).encode()).hexdigest()
 
 
 def _pooled_grid(grid, pool):
@@ -215,7 +229,8 @@ def write_token_store(
 
 
 class TokenStore:
-    """A finished store, opened read-only through memory maps (a ``walt.data.tokens.TokenSource``)."""
+    """A finished store, opened read-only through memory maps (a ``walt.data.tokens.TokenSource``),
+    checked when opened (module docstring)."""
 
     def __init__(self, root: str | Path, expected_hash: str | None = None):
         self.root = Path(root)
@@ -263,6 +278,55 @@ class TokenStore:
                 f"{len(self._row)} scene tokens"
             )
         self._starts = np.array(self._starts + [expected_rows])
+        self._check_row_map(path)
+        self._check_shards()
+
+    def _check_row_map(self, path: Path) -> None:
+        n, m = len(self), self.manifest
+        try:
+            rows = np.fromiter((int(r) for r in self._row.values()), dtype=np.int64, count=len(self._row))
+        except (TypeError, ValueError) as e:
+            raise TokenStoreError(f"{path}: the row map holds a row that is not an integer ({e})") from None
+        outside = np.flatnonzero((rows < 0) | (rows >= n))
+        if len(outside):
+            token = list(self._row)[outside[0]]
+            raise TokenStoreError(f"{path}: scene {token} maps to row {rows[outside[0]]}, outside the {n} rows")
+        counts = np.bincount(rows, minlength=n)  # as many entries as rows: no duplicate means a bijection
+        if (counts > 1).any():
+            row = int(np.flatnonzero(counts > 1)[0])
+            scenes = [t for t, r in self._row.items() if int(r) == row]
+            raise TokenStoreError(f"{path}: row {row} belongs to {len(scenes)} scenes ({', '.join(scenes[:3])}), not 1")
+        if "row_map_sha256" in m and row_map_digest(self._row) != m["row_map_sha256"]:
+            raise TokenStoreError(f"{path}: the row map is not the one written (scene -> row entries were changed)")
+        for split, (start, end) in (m.get("split_rows") or {}).items():
+            if not 0 <= start <= end <= n:
+                raise TokenStoreError(f"{path}: split {split} spans rows [{start}, {end}), outside the {n} rows")
+
+    def _check_shards(self, remembered: bool = True) -> None:
+        """Every shard's sha256 against the manifest, skipping (``remembered``) the shards already
+        checked at this size and mtime."""
+        cache_path = self.root / VERIFIED
+        try:
+            cache = json.loads(cache_path.read_text()) if remembered and cache_path.is_file() else {}
+        except json.JSONDecodeError:
+            cache = {}
+        changed = False
+        for shard in self.manifest["shards"]:
+            file = self.root / shard["file"]
+            st = file.stat()
+            seen = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "inode": st.st_ino, "sha256": shard["sha256"]}
+            if cache.get(shard["file"]) == seen:
+                continue
+            if sha256_file(file) != shard["sha256"]:
+                raise TokenStoreError(
+                    f"{file}: checksum mismatch (the shard is corrupted or was replaced): rebuild the store "
+                    "(delete it and run walt-cache again)"
+                )
+            cache[shard["file"]] = seen
+            changed = True
+        if changed:
+            with contextlib.suppress(OSError):  # a read-only store: checked again next time
+                atomic_write_json(cache_path, cache)
 
     def __len__(self) -> int:
         return int(self.manifest["rows"])
@@ -300,11 +364,8 @@ class TokenStore:
         return out
 
     def verify(self) -> None:
-        """Recompute every shard's sha256; raise naming the first shard that differs."""
-        for shard in self.manifest["shards"]:
-            file = self.root / shard["file"]
-            if sha256_file(file) != shard["sha256"]:
-                raise TokenStoreError(f"{file}: checksum mismatch (the shard is corrupted or was replaced)")
+        """Recompute every shard's sha256, whatever was checked before; raise naming the first that differs."""
+        self._check_shards(remembered=False)
 
 
 def store_size_bytes(scenes: int, tokens: int, width: int, dtype: str = "float16") -> int:
