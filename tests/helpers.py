@@ -59,9 +59,14 @@ def write_toy_logs(root: Path, split: str, names: list[str], n_frames: int = 40,
     return out
 
 
+def walt_exe(name: str) -> str:
+    """The path of the ``walt-*`` command ``name`` of this environment."""
+    return shutil.which(name) or str(Path(sys.executable).parent / name)
+
+
 def walt_train(root: Path, *args: str, timeout: int = 600) -> None:
     """Run ``walt-train <args> stage=all scale=tiny`` quietly in ``root`` (its store is ``root/walt-outputs``)."""
-    exe = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
+    exe = walt_exe("walt-train")
     quiet = ["world.progress=false", "world_model.progress=false", "data.progress=false"]
     cmd = [exe, *args, "stage=all", "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
     out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=timeout)

@@ -9,7 +9,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from hydra import compose, initialize_config_dir
 
 from walt._conf import config_dir
 
-from helpers import walt_train
+from helpers import walt_exe, walt_train
 
 TESTS = Path(__file__).resolve().parent
 TIMEOUT = 300
@@ -34,13 +33,9 @@ QUIET = [
 ]
 
 
-def _exe(name: str) -> str:
-    return shutil.which(name) or str(Path(sys.executable).parent / name)
-
-
 def _run(root: Path, *args: str, app: str = "walt-train") -> subprocess.CompletedProcess:
     env = os.environ | {"PYTHONPATH": os.pathsep.join(filter(None, [str(TESTS), os.environ.get("PYTHONPATH")]))}
-    cmd = [_exe(app), *args, *QUIET]
+    cmd = [walt_exe(app), *args, *QUIET]
     return subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=TIMEOUT, env=env)
 
 
@@ -105,7 +100,11 @@ def test_a_killed_world_generation_leaves_no_worker_and_resumes(tmp_path):
     more = ["world.logs={train:24,val:6,test:6}", "world.workers=2"]
     env = os.environ.copy()
     proc = subprocess.Popen(
-        [_exe("walt-synth"), *more, *QUIET], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env
+        [walt_exe("walt-synth"), *more, *QUIET],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=env,
     )
     world = tmp_path / "walt-outputs" / "store" / "world"
     deadline = time.monotonic() + 120
@@ -122,7 +121,7 @@ def test_a_killed_world_generation_leaves_no_worker_and_resumes(tmp_path):
 def test_two_identical_commands_at_once_share_one_build(tmp_path):
     """Both succeed; the one that waited says who it waited for and reuses the other's entry."""
     env = os.environ.copy()
-    cmd = [_exe("walt-synth"), *QUIET]
+    cmd = [walt_exe("walt-synth"), *QUIET]
     pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT, "text": True}
     procs = [subprocess.Popen(cmd, cwd=tmp_path, env=env, **pipes) for _ in range(2)]
     errs = [p.communicate(timeout=TIMEOUT)[0] for p in procs]
@@ -179,3 +178,35 @@ def test_bad_predictions_name_the_file_the_scene_and_the_problem(tmp_path):
         path.write_bytes(pickle.dumps(plans))
         with pytest.raises(ValueError, match=f"{name}.pkl: {message}"):
             load_predictions(path)
+
+
+class _Payload:
+    def __reduce__(self):
+        return (os.system, ("echo pwned",))
+
+
+def test_damaged_and_unsafe_metric_caches_are_named(tmp_path):
+    import lzma
+    import pickle
+
+    from walt.eval.scene import ScoringError
+    from walt.eval.split import read_scene
+
+    damaged, unsafe = tmp_path / "damaged.pkl", tmp_path / "unsafe.pkl"
+    damaged.write_bytes(lzma.compress(b"x" * 100)[:40])  # a truncated lzma stream
+    unsafe.write_bytes(lzma.compress(pickle.dumps(_Payload())))
+    for path, kind in ((damaged, "cannot read the metric cache"), (unsafe, "UnsafePickleError")):
+        with pytest.raises(ScoringError, match=f"{path.name}: cannot read the metric cache") as err:
+            read_scene(path)
+        assert kind in str(err.value)
+
+
+def test_the_embedded_world_model_on_navsim_logs_says_what_to_do_instead(tmp_path, openscene_root):
+    from walt.stages import StageContext, StageStore, get_stage, stage_plan
+    from walt.utils.config import ConfigError
+
+    cfg = _cfg(tmp_path, "data=navsim", f"paths.openscene={openscene_root}")
+    assert {"world_model", "tokens"}.isdisjoint(s.name for s in stage_plan(cfg))  # not in the chain
+    ctx = StageContext(StageStore(cfg.paths.store), tmp_path)
+    with pytest.raises(ConfigError, match="world.kind=navsim: there is no embedded world.*world_model=external"):
+        get_stage("world_model").run(cfg, ctx)

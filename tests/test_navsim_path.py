@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ from walt.data.token_store import TokenStore
 from walt.eval.predictions import load_predictions
 from walt.world_model.external import encoder_inputs, load_encoder
 
-from helpers import navsim_stand_ins
+from helpers import navsim_stand_ins, walt_exe
 
 TOY_WORLD_MODEL = '''
 """A toy external world model: 16 tokens (a 4 x 4 grid) of width 16 from the past poses and ego status."""
@@ -48,10 +47,6 @@ QUIET = [
     "plan.progress=false",
     "trainer.enable_progress_bar=false",
 ]
-
-
-def _exe(name: str) -> str:
-    return shutil.which(name) or str(Path(sys.executable).parent / name)
 
 
 def _run(cwd: Path, cmd: list[str], env: dict | None = None) -> subprocess.CompletedProcess:
@@ -117,7 +112,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     first, everything = _real_path(logs, store, names[:3]), _real_path(logs, store)
 
     # 1. walt-cache: every scene of every split, in index order, into a verified store
-    out = _run(cwd, [_exe("walt-cache"), *first])
+    out = _run(cwd, [walt_exe("walt-cache"), *first])
     assert out.returncode == 0, out.stderr[-3000:]
     test_tokens, dm = _split_tokens(cwd, first, "test")
     stored = TokenStore(store, "toy-1")
@@ -136,7 +131,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     assert stored.grid == (4, 4) and stored.manifest["world_model"] == {"name": "toy", "config_hash": "toy-1"}
 
     # 2. Stage 1 and Stage 2 on it (no val split), ending with plans of the test split and no closed-loop score
-    out = _run(cwd, [_exe("walt-train"), "experiment=walt", *first])
+    out = _run(cwd, [walt_exe("walt-train"), "experiment=walt", *first])
     assert out.returncode == 0, out.stderr[-3000:]
     results = _latest_results(cwd)
     assert {"tokenizer", "planner", "plan"} <= set(results["stage_hashes"]) and "eval" not in results
@@ -148,7 +143,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     planners = sorted(p.name for p in (cwd / "walt-outputs" / "store" / "planner").iterdir())
 
     # 3. a new test split: its scenes missing from the store stop the run at set-up with a count
-    out = _run(cwd, [_exe("walt-train"), "experiment=walt", "stage=plan", *everything])
+    out = _run(cwd, [walt_exe("walt-train"), "experiment=walt", "stage=plan", *everything])
     all_test, _ = _split_tokens(cwd, everything, "test")
     missing = len(all_test) - len(test_tokens)
     assert (
@@ -157,12 +152,12 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     assert "Traceback" not in out.stderr
     # walt-cache extends the store with exactly those scenes, leaving the stored rows as they were
     before = stored.read(np.arange(len(stored))).copy()
-    out = _run(cwd, [_exe("walt-cache"), *everything])
+    out = _run(cwd, [walt_exe("walt-cache"), *everything])
     assert out.returncode == 0, out.stderr[-3000:]
     grown = TokenStore(store, "toy-1")
     assert len(grown) == len(stored) + missing and np.array_equal(grown.read(np.arange(len(stored))), before)
     # and the same planner (the test split is not part of its key) plans the whole new split
-    out = _run(cwd, [_exe("walt-train"), "experiment=walt", "stage=plan", *everything])
+    out = _run(cwd, [walt_exe("walt-train"), "experiment=walt", "stage=plan", *everything])
     assert out.returncode == 0, out.stderr[-3000:]
     assert sorted(p.name for p in (cwd / "walt-outputs" / "store" / "planner").iterdir()) == planners
     results = _latest_results(cwd)
@@ -248,7 +243,7 @@ def test_walt_cache_needs_a_config_hash_and_an_encoder(logs, tmp_path):
     from walt.utils.config import ConfigError
 
     base = _real_path(logs, tmp_path / "store")
-    out = _run(tmp_path, [_exe("walt-cache"), *base, "world_model.config_hash=null"])  # one line, exit 2
+    out = _run(tmp_path, [walt_exe("walt-cache"), *base, "world_model.config_hash=null"])  # one line, exit 2
     assert out.returncode == 2 and "world_model.config_hash is not set" in out.stderr and "Traceback" not in out.stderr
     ctx = StageContext(StageStore(tmp_path / "walt-outputs" / "store"), tmp_path)
     with pytest.raises(ConfigError, match="has no world_model.encoder"):

@@ -150,3 +150,13 @@ def test_malformed_frames_of_a_short_log_are_counted():
     frames[4]["ego2global_translation"] = np.full(3, np.nan)
     report = cut_log(parse_frames(frames)).report
     assert report.short and report.bad_frames_outside == 1
+
+
+def test_frames_out_of_time_order_are_malformed_not_irregular():
+    frames = straight_frames(20)
+    frames[12]["timestamp"] = frames[11]["timestamp"] - 500_000  # 0.5 s back in time
+    with pytest.raises(LogFormatError, match=rf"back\.pkl: frame {frames[12]['token']} has time stamp .* not after"):
+        cut_log(parse_frames(frames, "back.pkl"), frame_interval=1)
+    frames[12]["timestamp"] = frames[11]["timestamp"]  # the same time twice
+    with pytest.raises(LogFormatError, match="not after the frame before it"):
+        cut_log(parse_frames(frames, "back.pkl"), frame_interval=1)

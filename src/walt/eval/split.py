@@ -49,12 +49,16 @@ def token_list_hash(tokens) -> str:
 
 
 def read_scene(path: Path) -> ScoringScene:
+    import lzma
+    import pickle
+
+    from walt.data.navsim.pickle_io import UnsafePickleError
     from walt.eval.metric_cache import read_metric_cache
 
     try:
         cache = read_metric_cache(path)
-    except (OSError, EOFError, ValueError) as err:
-        raise ScoringError(f"{path}: cannot read the metric cache ({err})") from err
+    except (OSError, EOFError, ValueError, lzma.LZMAError, pickle.UnpicklingError, UnsafePickleError) as err:
+        raise ScoringError(f"{path}: cannot read the metric cache ({type(err).__name__}: {err})") from None
     return ScoringScene.from_cache(cache, str(path))
 
 

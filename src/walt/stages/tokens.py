@@ -168,7 +168,9 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
 
 def _applies(cfg: DictConfig) -> bool:
     kind = OmegaConf.select(cfg, "world_model.kind")
-    return kind == "embedded" or (kind == "external" and bool(OmegaConf.select(cfg, "world_model.encoder")))
+    if kind == "embedded":
+        return OmegaConf.select(cfg, "world.kind") == "embedded"
+    return kind == "external" and bool(OmegaConf.select(cfg, "world_model.encoder"))
 
 
 @register_stage(

@@ -22,6 +22,14 @@ def world_config(cfg_world) -> Any:
     from walt.data.synth.config import WorldConfig
 
     container = OmegaConf.to_container(cfg_world, resolve=True) if isinstance(cfg_world, DictConfig) else cfg_world
+    if container.get("kind", "embedded") != "embedded":
+        from walt.utils.config import ConfigError
+
+        raise ConfigError(
+            f"world.kind={container['kind']}: there is no embedded world (its logs, maps and BEV rasters) to build "
+            "or read; the embedded world model trains on it, so on NAVSIM logs give your own world model's tokens "
+            "(world_model=external world_model.name=... world_model.store=...; README 'Your NAVSIM data')"
+        )
     return WorldConfig.from_dict(container)
 
 

@@ -135,7 +135,9 @@ def _best_score(ckpt) -> float:
     "world_model",
     help="pretrain the embedded BEV world model on train (val selects the checkpoint), then freeze it",
     after=("data",),
-    applies=lambda cfg: OmegaConf.select(cfg, "world_model.kind") == "embedded",
+    applies=lambda cfg: (
+        OmegaConf.select(cfg, "world_model.kind") == "embedded" and OmegaConf.select(cfg, "world.kind") == "embedded"
+    ),
 )
 def run_world_model(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     if cfg.world_model.kind != "embedded":

@@ -158,8 +158,18 @@ def cut_log(
 
     gaps = np.diff(arrays.timestamps)
     bad_gap = np.abs(gaps - FRAME_INTERVAL_US) > policy.spacing_tolerance_s * 1e6
+    backwards = gaps <= 0
     for i in arrays.problems:  # gaps next to a malformed frame are not spacing problems
         bad_gap[max(i - 1, 0) : i + 1] = False
+        backwards[max(i - 1, 0) : i + 1] = False
+    if backwards.any():  # not an irregular gap: the frames are out of time order
+        k = int(np.flatnonzero(backwards)[0])
+        t = arrays.timestamps
+        raise LogFormatError(
+            path,
+            None,
+            f"frame {arrays.tokens[k + 1]} has time stamp {t[k + 1]}, not after the frame before it ({t[k]})",
+        )
     report.irregular_gaps = int(bad_gap.sum())
 
     if n < num_frames:
