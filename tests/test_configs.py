@@ -222,6 +222,14 @@ def test_the_shipped_configs_pass_the_start_up_checks(tmp_path, overrides):
         ("planner.model.cond_pool=[4,0]", "planner.model.cond_pool=[4, 0]: expected a list of positive integers"),
         ("eval.workers=-2", "eval.workers=-2: must be >= 0"),
         ("seed=1.5", "seed=1.5: expected an integer >= 0"),
+        ("planner.flow.steps=0", "planner.flow.steps=0: must be >= 1"),
+        ("tokenizer.lambda_align=abc", "tokenizer.lambda_align='abc': expected a number"),
+        ("planner.repa.weight=-0.1", "planner.repa.weight=-0.1: must be >= 0"),
+        ("planner.optim.lr=0", "planner.optim.lr=0: must be > 0"),
+        ("tokenizer.optim.warmup_steps=-5", "tokenizer.optim.warmup_steps=-5: must be >= 0"),
+        ("tokens.dtype=int8", "tokens.dtype='int8': expected one of float16, float32"),
+        ("tokens.pool=max", "tokens.pool='max': expected null, mean or avg<h>x<w>"),
+        ("planner.optim.schedule=linear", "planner.optim.schedule='linear': expected one of constant, cosine"),
     ],
 )
 def test_bad_values_fail_at_start_up_naming_the_key(tmp_path, override, message):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import typing
 
 from omegaconf import DictConfig, OmegaConf
@@ -20,7 +21,8 @@ COUNTS = {
     },
     "planner.train.eval_batch_size": 1,
     "planner.train.val_every": 1,
-    "planner.flow.sampling_steps": 1,
+    "planner.flow.steps": 1,
+    **{f"{stage}.optim.warmup_steps": 0 for stage in ("world_model", "tokenizer", "planner")},
     "tokens.batch_size": 1,
     "plan.batch_size": 1,
     "eval.workers": 0,
@@ -30,6 +32,21 @@ COUNTS = {
     "data.num_workers": 0,
     "data.index_workers": 0,
     "seed": 0,
+}
+# numbers that must be >= the minimum (> it where the minimum is given as ``(m, "exclusive")``)
+NUMBERS = {
+    "tokenizer.lambda_rec": 0.0,
+    "tokenizer.lambda_align": 0.0,
+    "tokenizer.jepa.lambda_pred": 0.0,
+    "tokenizer.jepa.lambda_sigreg": 0.0,
+    "planner.repa.weight": 0.0,
+    **{f"{stage}.optim.weight_decay": 0.0 for stage in ("world_model", "tokenizer", "planner")},
+    **{f"{stage}.optim.floor": 0.0 for stage in ("world_model", "tokenizer", "planner")},
+    **{f"{stage}.optim.lr": (0.0, "exclusive") for stage in ("world_model", "tokenizer", "planner")},
+}
+CHOICES = {
+    "tokens.dtype": ("float16", "float32"),
+    **{f"{stage}.optim.schedule": ("constant", "cosine") for stage in ("world_model", "tokenizer", "planner")},
 }
 ZERO_ALLOWED = {"ego_channels", "dual_blocks", "single_blocks"}  # model fields for which 0 means "none"
 
@@ -75,14 +92,40 @@ def _field_problem(key: str, value, hint) -> str | None:
     return None
 
 
+def _number_problem(key: str, value, least) -> str | None:
+    least, exclusive = least if isinstance(least, tuple) else (least, None)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return f"{key}={value!r}: expected a number"
+    if value < least or (exclusive and value == least):
+        return f"{key}={value}: must be {'>' if exclusive else '>='} {least:g}"
+    return None
+
+
+def _pool_problem(value) -> str | None:
+    if value is None or value == "mean" or re.fullmatch(r"avg[1-9]\d*x[1-9]\d*", str(value)):
+        return None
+    return f"tokens.pool={value!r}: expected null, mean or avg<h>x<w>"
+
+
 def check_values(cfg: DictConfig) -> None:
-    """Counts and model fields of the right type and range, before any stage runs (a typo such as
-    ``planner.train.epochs=two`` fails here, not when the planner starts after hours of Stage 1)."""
+    """Counts, numbers, choices and model fields of the right type and range, before any stage runs
+    (a typo such as ``planner.train.epochs=two`` fails here, not when the planner starts after hours
+    of Stage 1)."""
     problems = []
     for key, least in COUNTS.items():
         value = OmegaConf.select(cfg, key, default=None)
         if value is not None and (problem := _count_problem(key, value, least)):
             problems.append(problem)
+    for key, least in NUMBERS.items():
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None and (problem := _number_problem(key, value, least)):
+            problems.append(problem)
+    for key, allowed in CHOICES.items():
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None and value not in allowed:
+            problems.append(f"{key}={value!r}: expected one of {', '.join(allowed)}")
+    if problem := _pool_problem(OmegaConf.select(cfg, "tokens.pool", default=None)):
+        problems.append(problem)
     for section, cls in _models().items():
         fields = OmegaConf.select(cfg, section, default=None)
         if fields is None:
