@@ -210,3 +210,14 @@ def test_the_embedded_world_model_on_navsim_logs_says_what_to_do_instead(tmp_pat
     ctx = StageContext(StageStore(cfg.paths.store), tmp_path)
     with pytest.raises(ConfigError, match="world.kind=navsim: there is no embedded world.*world_model=external"):
         get_stage("world_model").run(cfg, ctx)
+
+
+def test_the_metric_cache_metadata_names_files_that_exist_after_the_build(pipeline):
+    """It used to list absolute paths under the build's ``<hash>.partial/``, gone after the rename."""
+    root, _ = pipeline
+    (world,) = [p for p in (root / "walt-outputs" / "store" / "world").iterdir() if p.is_dir()]
+    for split in ("val", "test"):
+        caches = world / "metric_cache" / split
+        lines = (caches / "metadata" / "metric_cache_metadata_node_0.csv").read_text().splitlines()
+        assert lines[0] == "file_name" and len(lines) > 1
+        assert all(not Path(line).is_absolute() and (caches / line).is_file() for line in lines[1:])

@@ -337,7 +337,7 @@ def test_metric_caches(world):
     cfg, root, _ = world
     csv = (root / "metric_cache" / "test" / "metadata" / "metric_cache_metadata_node_0.csv").read_text().splitlines()
     assert csv[0] == "file_name" and len(csv) - 1 == cfg.logs["test"] * cfg.scenes_per_log["test"]
-    cache = read_metric_cache(csv[1])
+    cache = read_metric_cache(root / "metric_cache" / "test" / csv[1])  # relative to the split's cache folder
     token = Path(csv[1]).parent.name
     frames = read_log(root / "navsim_logs" / "test" / f"{cache['log_name']}.pkl")
     current = next(i for i, f in enumerate(frames) if f["token"] == token)

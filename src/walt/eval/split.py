@@ -37,8 +37,8 @@ def metric_cache_paths(root: str | Path) -> dict[str, Path]:
     out = {}
     for line in lines[1:]:
         if line.strip():
-            # <log>/unknown/<token>/metric_cache.pkl under this root: the CSV's absolute paths go stale
-            # when a cache is moved (the store builds it in a temporary folder)
+            # <log>/unknown/<token>/metric_cache.pkl under this root: the embedded world writes these
+            # relative paths; navsim's CSVs hold absolute ones, which go stale when a cache is moved
             path = root.joinpath(*Path(line.strip()).parts[-4:])
             out[path.parent.name] = path
     return out

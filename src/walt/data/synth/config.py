@@ -8,7 +8,8 @@ from dataclasses import asdict, dataclass, field
 from walt.data.synth.scenarios import TEMPLATES
 
 GENERATOR_VERSION = 3  # bump whenever the generator's output changes for the same config: it keys the store
-# (3: every frame lists navsim's eight cameras, which navsim's SceneLoader reads even without sensors)
+# (3: every frame lists navsim's eight cameras, which navsim's SceneLoader reads even without sensors;
+# the metric-cache metadata lists paths relative to the split's cache folder, not the build folder's)
 SPLITS = ("train", "val", "test")
 SCORED_SPLITS = ("val", "test")
 

@@ -161,10 +161,11 @@ def generate(cfg: WorldConfig, root: str | Path) -> dict:
     for split in SPLITS:
         names = [s["log"] for s in logs if s["split"] == split]
         atomic_write_text(root / "splits" / f"{split}.txt", "".join(f"{n}\n" for n in names))
-    for split in SCORED_SPLITS:
-        paths = sorted((root / "metric_cache" / split).glob("*/unknown/*/metric_cache.pkl"))
+    for split in SCORED_SPLITS:  # paths relative to the split's cache folder: right after the entry's rename
+        caches = root / "metric_cache" / split
+        paths = sorted(caches.glob("*/unknown/*/metric_cache.pkl"))
         atomic_write_text(
-            root / "metric_cache" / split / "metadata" / "metric_cache_metadata_node_0.csv",
-            "file_name\n" + "".join(f"{p.resolve()}\n" for p in paths),
+            caches / "metadata" / "metric_cache_metadata_node_0.csv",
+            "file_name\n" + "".join(f"{p.relative_to(caches)}\n" for p in paths),
         )
     return {"logs": logs, "seconds": round(time.perf_counter() - started, 2)}
