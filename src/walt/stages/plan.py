@@ -67,7 +67,6 @@ def build_plans(cfg: DictConfig, split: str) -> StageEntry:
     if not ckpt.is_file():
         raise FileNotFoundError(f"{ckpt}: the planner of this experiment is not trained; run walt-train stage=planner")
     task = PlannerTask.load_from_checkpoint(ckpt, map_location="cpu")
-    _split_config(cfg, split)
     datamodule = instantiate(cfg.data, splits=only_splits(cfg, split))
     datamodule.setup()
     dataset = datamodule.dataset(split)

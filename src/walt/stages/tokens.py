@@ -105,8 +105,8 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
             "e.g. world_model.config_hash=mymodel-ckpt-3); every run then checks the store carries it"
         )
     root = Path(str(w.store))
-    if (root / "manifest.json").is_file():
-        TokenStore(root, str(w.config_hash))  # a store of another world model is an error, not extended
+    # a store of another world model is an error, not extended
+    existing = TokenStore(root, str(w.config_hash)) if (root / "manifest.json").is_file() else None
     datamodule = instantiate(cfg.data, token_store=None, token_store_hash=None)
     datamodule.setup()
     done = set(stored_tokens(root))
@@ -124,8 +124,9 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
             for split, rows in todo.items():
                 dataset = datamodule.dataset(split)
                 for lo in range(0, len(rows), int(t.batch_size)):
-                    batch = encoder_inputs(dataset, rows[lo : lo + int(t.batch_size)])
-                    values = as_token_array(encoder(batch), len(rows[lo : lo + int(t.batch_size)]), str(w.encoder))
+                    chunk = rows[lo : lo + int(t.batch_size)]
+                    batch = encoder_inputs(dataset, chunk)
+                    values = as_token_array(encoder(batch), len(chunk), str(w.encoder))
                     if writer is None:
                         writer = TokenStoreWriter(
                             root,
@@ -140,10 +141,9 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
                     writer.append(batch["scene_token"], values)
                     bar.update(len(values))
         bar.close()
-        old = TokenStore(root).manifest["splits"] if (root / "manifest.json").is_file() else []
+        old = existing.manifest["splits"] if existing is not None else []
         writer.close(sorted(set(old) | set(datamodule.datasets)))
-    store = TokenStore(root, str(w.config_hash))
-    store.verify()
+    store = TokenStore(root, str(w.config_hash))  # checks the manifest and every new shard's sha256
     for split, dataset in datamodule.datasets.items():  # every scene of every split is in the store
         token_rows(store, dataset.index.tokens, split)
     scenes = {n: len(d) for n, d in datamodule.datasets.items()}
