@@ -136,12 +136,12 @@ def navsim_stand_ins(tmp_path: Path, v1: bool = False) -> Path:
 
 
 class KillDuring(Callback):
-    """SIGKILL this process while ``task`` (a training task's class name) trains, after the first batch
+    """SIGKILL this process while ``task`` (a training task's class name) trains, after batch ``batch``
     of ``epoch``: a job killed in the middle of a stage, as ``kill -9`` or the OOM killer would."""
 
-    def __init__(self, task: str, epoch: int = 1):
-        self.task, self.epoch = task, int(epoch)
+    def __init__(self, task: str, epoch: int = 1, batch: int = 0):
+        self.task, self.epoch, self.batch = task, int(epoch), int(batch)
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if type(pl_module).__name__ == self.task and trainer.current_epoch == self.epoch and batch_idx == 0:
+        if type(pl_module).__name__ == self.task and trainer.current_epoch == self.epoch and batch_idx == self.batch:
             os.kill(os.getpid(), signal.SIGKILL)

@@ -39,8 +39,8 @@ def _run(root: Path, *args: str, app: str = "walt-train") -> subprocess.Complete
     return subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=TIMEOUT, env=env)
 
 
-def _kill_in(task: str) -> str:
-    return f"+callbacks.kill={{_target_:helpers.KillDuring,task:{task},epoch:1}}"
+def _kill_in(task: str, batch: int = 0) -> str:
+    return f"+callbacks.kill={{_target_:helpers.KillDuring,task:{task},epoch:1,batch:{batch}}}"
 
 
 def _cfg(root: Path, *overrides: str):
@@ -69,23 +69,36 @@ def _weights(entry: Path, stage: str) -> dict[str, torch.Tensor]:
 
 
 @pytest.mark.slow
-def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weights(tiny_root, tmp_path, caplog):
-    walt_train(tiny_root, "experiment=walt")  # the uninterrupted run
+def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weights(tiny_root, tmp_path):
+    """Killed inside epoch 1 of each training stage in turn, with a checkpoint after every step and a
+    loader worker process (which runs ahead of training), each rerun resumes at the batch it was
+    killed after and ends with the weights of an uninterrupted run without either."""
+    walt_train(tiny_root, "experiment=walt")  # the uninterrupted run: checkpoints after each epoch only
     reference = _entries(tiny_root)
     root = tmp_path
+    resumable = ["checkpoint_every_n_steps=1", "data.num_workers=1", "world_model.num_workers=1"]
     logs = []
     for task, stage in (("WorldModelTask", "world_model"), ("TokenizerTask", "tokenizer"), ("PlannerTask", "planner")):
-        out = _run(root, "experiment=walt", _kill_in(task))  # resumes the stage killed before, kills this one
+        # resumes the stage killed before, kills this one after batch 2 of epoch 1
+        out = _run(root, "experiment=walt", *resumable, _kill_in(task, batch=2))
         logs.append(out.stdout + out.stderr)
         assert out.returncode == -signal.SIGKILL, out.stderr[-3000:]
         entry = _entries(root)[stage]
         last = entry.with_name(entry.name + ".partial") / "checkpoints" / "last.ckpt"
-        assert last.is_file() and not entry.exists(), f"{stage}: no checkpoint of its finished epoch"
-        if stage == "tokenizer":  # a damaged checkpoint is named, moved aside, and training restarts
+        assert last.is_file() and not entry.exists(), f"{stage}: no checkpoint of its trained steps"
+        position = torch.load(last, map_location="cpu", weights_only=False)["loops"]["fit_loop"]["state_dict"][
+            "combined_loader"
+        ]
+        assert position == [{"epoch": 1, "batches": 3}], f"{stage}: {position}"
+        if stage == "tokenizer":  # a damaged checkpoint is named, moved aside, and the one before it used
             last.write_bytes(last.read_bytes()[:1000])
-    out = _run(root, "experiment=walt")
+    out = _run(root, "experiment=walt", *resumable)
     assert out.returncode == 0, out.stderr[-3000:]
+    for text in (logs[1], logs[2], out.stdout + out.stderr):  # each resumed the stage killed before it
+        assert "resumes from" in text and "into epoch 1" in text, text[-3000:]
+    assert "3 batches into epoch 1" in logs[1]  # the world model: its last checkpoint
     assert "cannot be read" in logs[2] and "last.ckpt" in logs[2] and "moved aside" in logs[2]
+    assert "previous.ckpt" in logs[2] and "2 batches into epoch 1" in logs[2]  # the tokenizer: the one before
     resumed = _entries(root)
     for stage in reference:
         a, b = _weights(reference[stage], stage), _weights(resumed[stage], stage)

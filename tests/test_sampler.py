@@ -43,3 +43,52 @@ def test_same_seed_and_epoch_reproduce_after_restart():
     a.set_epoch(3)
     b.set_epoch(3)
     assert list(a) == list(b)
+
+
+def test_a_resumed_sampler_continues_with_the_batches_an_uninterrupted_one_has_left():
+    full = GlobalPermutationSampler(range(50), 5, seed=1)
+    expected = _batches(full, 2)
+    resumed = GlobalPermutationSampler(range(50), 5, seed=1)
+    resumed.resume(2, 3)
+    assert resumed.epoch == 2  # before any iteration: a multi-process loader draws its indices at once
+    np.testing.assert_array_equal(np.array(list(resumed)).reshape(-1, 5), expected[3:])
+    np.testing.assert_array_equal(_batches(resumed, 2), expected)  # only the first iteration skips
+    done = GlobalPermutationSampler(range(50), 5, seed=1)
+    done.resume(2, 10)  # the epoch was complete: the next one starts at its first batch
+    assert done.epoch == 3 and list(done) == list(full.global_batches(3).reshape(-1))
+    other = GlobalPermutationSampler(range(50), 5, seed=1)
+    other.resume(2, 3)
+    other.set_epoch(4)  # a position in another epoch does not apply
+    assert len(list(other)) == 50
+    with pytest.raises(ValueError, match="batch 11 of an epoch of 10"):
+        other.resume(0, 11)
+
+
+def test_a_resumable_loader_saves_the_trained_batches_not_the_loaded_ones():
+    from walt.data.sampler import ResumableLoader
+
+    trained = [0]
+    loader = ResumableLoader(
+        range(50),
+        batch_size=5,
+        sampler=GlobalPermutationSampler(range(50), 5, seed=1),
+        drop_last=True,
+        trained_batches=lambda: trained[0],
+    )
+    loader.sampler.set_epoch(2)
+    batches = iter(loader)
+    first = [next(batches).tolist() for _ in range(4)]  # loaded 4, of which 3 were trained
+    trained[0] = 3
+    state = loader.state_dict()
+    assert state == {"epoch": 2, "batches": 3}
+    again = ResumableLoader(
+        range(50),
+        batch_size=5,
+        sampler=GlobalPermutationSampler(range(50), 5, seed=1),
+        drop_last=True,
+        trained_batches=lambda: 0,
+    )
+    again.load_state_dict(state)
+    assert next(iter(again)).tolist() == first[3]
+    with pytest.raises(TypeError, match="GlobalPermutationSampler"):
+        ResumableLoader(range(10), batch_size=2, trained_batches=lambda: 0)

@@ -1,5 +1,6 @@
 # @package _global_
 # Paper scale, for GPUs. Each component adds its paper preset here.
+checkpoint_every_n_steps: 500   # epochs of minutes: a killed run loses at most 500 steps
 data:
   num_workers: 8
   index_workers: 8

@@ -14,7 +14,7 @@ from torch.utils.data import DataLoader
 from walt.data.dataset import SceneDataset, collate_scenes
 from walt.data.index import SceneFilter
 from walt.data.navsim import ReadPolicy
-from walt.data.sampler import GlobalPermutationSampler
+from walt.data.sampler import GlobalPermutationSampler, ResumableLoader, fit_progress
 from walt.data.splits import Split, SplitSpec, build_split, check_disjoint
 from walt.data.tokens import TokenSource
 from walt.utils.keyed_random import keyed_generator
@@ -170,7 +170,8 @@ class WaltDataModule(L.LightningDataModule):
 
     def _loader(self, split: str, batch_size: int, sampler=None) -> DataLoader:
         world, rank = self._world()
-        return DataLoader(
+        resumable = {} if sampler is None else {"trained_batches": fit_progress(self)}
+        return (DataLoader if sampler is None else ResumableLoader)(
             self.dataset(split),
             batch_size=batch_size,
             sampler=sampler,
@@ -181,7 +182,12 @@ class WaltDataModule(L.LightningDataModule):
             worker_init_fn=functools.partial(pl_worker_init_function, rank=rank) if self.num_workers else None,
             generator=keyed_generator(self.seed, "dataloader", split, rank),
             persistent_workers=self.num_workers > 0,
+            **resumable,
         )
+
+    def train_batches(self) -> int:
+        """Global training batches per epoch (the last incomplete one is dropped)."""
+        return len(self.dataset("train")) // self._per_rank(self.batch_size, 1, "the training batch_size")
 
     def train_dataloader(self) -> DataLoader:
         world, rank = self._world()

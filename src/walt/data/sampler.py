@@ -5,14 +5,20 @@ Every rank draws the same keyed permutation of the whole train set; global batch
 ``R`` ranks therefore sees exactly the global batches a 1-rank run with batch ``B*R`` sees, and a
 resumed run gets the same permutation back from ``(seed, epoch)``. The last incomplete global
 batch is dropped.
+
+``ResumableLoader`` makes the position inside an epoch part of every Lightning checkpoint: a run
+resumed from a checkpoint taken after batch ``k`` of epoch ``e`` starts at batch ``k`` of that
+epoch's permutation. Every other draw of training is keyed by (seed, epoch, step, scene), never
+taken from a global random stream, so the position is all a resumed run needs to train on exactly
+the batches of an uninterrupted one.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sized
+from collections.abc import Callable, Iterator, Sized
 
 import numpy as np
-from torch.utils.data import DistributedSampler
+from torch.utils.data import DataLoader, DistributedSampler
 
 from walt.utils.keyed_random import keyed_permutation
 
@@ -44,6 +50,7 @@ class GlobalPermutationSampler(DistributedSampler):
             )
         self.num_samples = self.num_batches * batch_size
         self.total_size = self.num_batches * self.global_batch
+        self._resume: tuple[int, int] | None = None
 
     def global_batches(self, epoch: int | None = None) -> np.ndarray:
         """(num_batches, num_replicas, batch_size) indices of every global batch of ``epoch``."""
@@ -52,10 +59,60 @@ class GlobalPermutationSampler(DistributedSampler):
         return perm[: self.total_size].reshape(self.num_batches, self.num_replicas, self.batch_size)
 
     def __iter__(self) -> Iterator[int]:
-        return iter(self.global_batches()[:, self.rank, :].reshape(-1).tolist())
+        start = 0
+        if self._resume is not None:  # once: the iteration a resumed run continues
+            epoch, start = self._resume
+            self._resume = None
+            start = start if epoch == self.epoch else 0
+        return iter(self.global_batches()[start:, self.rank, :].reshape(-1).tolist())
+
+    def resume(self, epoch: int, batches: int) -> None:
+        """Make the next iteration start after the first ``batches`` global batches of ``epoch`` (at the
+        next epoch's first batch once ``epoch`` is complete)."""
+        epoch, batches = int(epoch), int(batches)
+        if not 0 <= batches <= self.num_batches:
+            raise ValueError(f"cannot resume at batch {batches} of an epoch of {self.num_batches} batches")
+        if batches == self.num_batches:
+            epoch, batches = epoch + 1, 0
+        self.epoch = epoch  # before any iteration: a multi-process loader draws its indices when created
+        self._resume = (epoch, batches)
 
     def __len__(self) -> int:
         return self.num_samples
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+
+
+class ResumableLoader(DataLoader):
+    """The training ``DataLoader`` of a ``GlobalPermutationSampler``, with the position Lightning saves
+    in every checkpoint and restores before it iterates (its loaders' ``state_dict`` /
+    ``load_state_dict``).
+
+    ``trained_batches`` returns how many batches of the current epoch have been trained (the fit
+    loop's ``batch_progress.current.processed``): batches the loader has already produced are not
+    all trained, as loader workers run ahead of training.
+    """
+
+    def __init__(self, *args, trained_batches: Callable[[], int], **kwargs):
+        super().__init__(*args, **kwargs)
+        if not isinstance(self.sampler, GlobalPermutationSampler):
+            raise TypeError(f"ResumableLoader needs a GlobalPermutationSampler, got {type(self.sampler).__name__}")
+        self.trained_batches = trained_batches
+
+    def state_dict(self) -> dict[str, int]:
+        return {"epoch": int(self.sampler.epoch), "batches": int(self.trained_batches())}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.sampler.resume(state["epoch"], state["batches"])
+
+
+def fit_progress(module) -> Callable[[], int]:
+    """``trained_batches`` for the loader of a data module attached to a trainer: the batches of the
+    current epoch its fit loop has trained (0 before a trainer is attached)."""
+
+    def trained() -> int:
+        trainer = getattr(module, "trainer", None)
+        return int(trainer.fit_loop.epoch_loop.batch_progress.current.processed) if trainer is not None else 0
+
+    return trained

@@ -10,6 +10,7 @@ only what differs: how to build its data and task, what to monitor and what to s
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -23,6 +24,8 @@ from omegaconf import DictConfig, OmegaConf
 from walt.stages.store import BEST_CHECKPOINT, CHECKPOINTS, LAST_CHECKPOINT, METRICS, StageEntry, secondary_rank
 from walt.utils.config import ConfigError
 from walt.utils.io import atomic_write_json
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -48,12 +51,14 @@ def numerics(cfg: DictConfig) -> dict:
 
 
 def callbacks(cfg: DictConfig, work: Path, monitor: str | None) -> list:
-    """The stage's callbacks: ``ResumeCheckpoint`` (``work/checkpoints/last.ckpt`` after every epoch,
-    what an interrupted stage resumes from), then the configured ones; ``model_checkpoint`` keeps the
-    best epoch by ``monitor`` where the stage selects one (``best.ckpt``) and is left out otherwise."""
+    """The stage's callbacks: ``ResumeCheckpoint`` (``work/checkpoints/last.ckpt`` after every epoch and
+    every ``checkpoint_every_n_steps``, what an interrupted stage resumes from), then the configured
+    ones; ``model_checkpoint`` keeps the best epoch by ``monitor`` where the stage selects one
+    (``best.ckpt``) and is left out otherwise."""
     from walt.tasks.callbacks import ResumeCheckpoint, StopOnNonFinite
 
-    out = [StopOnNonFinite(), ResumeCheckpoint(work / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt")]
+    every = int(OmegaConf.select(cfg, "checkpoint_every_n_steps", default=0) or 0)
+    out = [StopOnNonFinite(), ResumeCheckpoint(work / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt", every)]
     for name, spec in (OmegaConf.select(cfg, "callbacks") or {}).items():
         if spec is None:
             continue
@@ -111,6 +116,8 @@ def fit_in_entry(
     )
     last = work / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt"
     resume = resume_from(last) if not secondary_rank() else (last if last.is_file() else None)
+    if resume is not None and not secondary_rank():
+        log.info("%s resumes from %s (%s)", name, resume, _position(resume))
     started = time.perf_counter()
     trainer.fit(task, datamodule, ckpt_path=str(resume) if resume else None)
     if not trainer.is_global_zero:  # DDP ranks > 0 started by the launcher stop here
@@ -119,6 +126,17 @@ def fit_in_entry(
     kept = trainer.checkpoint_callback.best_model_path if monitor else (last if last.is_file() else resume)
     final = type(task).load_from_checkpoint(kept, map_location="cpu")
     return Fitted(trainer, datamodule, final, seconds, work)
+
+
+def _position(checkpoint: Path) -> str:
+    """Where a checkpoint stands: its epoch, and the batches of that epoch it has trained."""
+    import torch
+
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False, mmap=True)
+    fit_loop = state.get("loops", {}).get("fit_loop", {}).get("state_dict", {})
+    loader = (fit_loop.get("combined_loader") or [{}])[0]
+    where = f"epoch {state.get('epoch')}, step {state.get('global_step')}"
+    return where + (f", {loader['batches']} batches into epoch {loader['epoch']}" if "batches" in loader else "")
 
 
 def non_finite(values: Any, prefix: str = "") -> list[str]:

@@ -32,6 +32,7 @@ COUNTS = {
     "data.num_workers": 0,
     "data.index_workers": 0,
     "seed": 0,
+    "checkpoint_every_n_steps": 0,
 }
 # numbers that must be >= the minimum (> it where the minimum is given as ``(m, "exclusive")``)
 NUMBERS = {

@@ -29,4 +29,15 @@ class TrainingTask(L.LightningModule):
             self.log(f"{prefix}/{name}", value, batch_size=batch_size)
 
     def configure_optimizers(self):
-        return configure_optimizer(self, OptimConfig(**self.hparams.optim), self.trainer.estimated_stepping_batches)
+        return configure_optimizer(self, OptimConfig(**self.hparams.optim), total_steps(self.trainer))
+
+
+def total_steps(trainer) -> int:
+    """The optimiser steps of the whole fit, for the learning-rate schedule: the data module's training
+    batches per epoch (``train_batches()``) times the epochs. Lightning's ``estimated_stepping_batches``
+    would load the train loader before a resumed run's loop state is restored, and that loader would
+    then never get its checkpointed position (``walt.data.sampler.ResumableLoader``)."""
+    batches = getattr(trainer.datamodule, "train_batches", None)
+    if batches is None or trainer.max_steps != -1 or trainer.limit_train_batches != 1.0:
+        return trainer.estimated_stepping_batches
+    return int(batches()) * int(trainer.max_epochs) // int(trainer.accumulate_grad_batches)

@@ -32,16 +32,28 @@ class DestroyProcessGroupAtExit(Callback):
 
 
 class ResumeCheckpoint(Callback):
-    """Write ``last.ckpt`` after every training epoch (after its validation), atomically: to a temporary
-    name, then renamed over the previous one, which is kept as ``previous.ckpt``. A stage killed at any
-    moment resumes from the last finished epoch (``resume_from``); a checkpoint Lightning saves only
-    when training ends (``ModelCheckpoint(save_top_k=0, save_last=True)``) would lose every epoch."""
+    """Write ``last.ckpt`` after every training epoch (after its validation) and, with
+    ``every_n_steps``, after every N-th training step inside an epoch; atomically: to a temporary name,
+    then renamed over the previous one, which is kept as ``previous.ckpt``. A stage killed at any moment
+    resumes from the last checkpoint (``resume_from``), with the training loader's position in it
+    (``walt.data.sampler.ResumableLoader``); a checkpoint Lightning saves only when training ends
+    (``ModelCheckpoint(save_top_k=0, save_last=True)``) would lose every epoch."""
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, every_n_steps: int = 0):
         self.path = Path(path)
         self.previous = self.path.with_name(PREVIOUS)
+        self.every_n_steps = int(every_n_steps)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        # not after an epoch's last batch: its validation and the end-of-epoch checkpoint follow
+        due = self.every_n_steps and trainer.global_step % self.every_n_steps == 0
+        if due and batch_idx + 1 < trainer.num_training_batches:
+            self._save(trainer)
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
+        self._save(trainer)
+
+    def _save(self, trainer) -> None:
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         trainer.save_checkpoint(tmp)  # every rank takes part; rank 0 writes
         if trainer.is_global_zero:

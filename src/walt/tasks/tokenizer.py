@@ -66,5 +66,7 @@ class TokenizerTask(TrainingTask):
         for name, value in terms.stats.items():
             self.log(f"val/{name}", value, batch_size=n)
 
-    def on_train_batch_end(self, outputs, batch, batch_idx) -> None:
+    def optimizer_step(self, *args, **kwargs) -> None:
+        super().optimizer_step(*args, **kwargs)
+        # part of the step, not of a batch-end hook: a checkpoint taken after any batch holds it
         self.objective.after_step()

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from walt.data.sampler import GlobalPermutationSampler
+from walt.data.sampler import GlobalPermutationSampler, ResumableLoader, fit_progress
 from walt.world_model.bev_cache import BevArrays
 
 
@@ -60,19 +60,24 @@ class BevDataModule(L.LightningDataModule):
         trainer = getattr(self, "trainer", None)
         return (trainer.world_size, trainer.global_rank) if trainer is not None else (1, 0)
 
+    def train_batches(self) -> int:
+        """Global training batches per epoch (the last incomplete one is dropped)."""
+        return len(self.train_set) // self.batch_size
+
     def train_dataloader(self) -> DataLoader:
         world, rank = self._world()
         if self.batch_size % world:
             raise ValueError(f"world_model.train.batch_size={self.batch_size} is not divisible by {world} ranks")
         per_rank = self.batch_size // world
         sampler = GlobalPermutationSampler(self.train_set, per_rank, world, rank, self.seed)
-        return DataLoader(
+        return ResumableLoader(
             self.train_set,
             batch_size=per_rank,
             sampler=sampler,
             drop_last=True,
             num_workers=self.num_workers,
             collate_fn=_collate,
+            trained_batches=fit_progress(self),
         )
 
     def val_dataloader(self) -> DataLoader:
