@@ -210,6 +210,55 @@ def test_an_interrupted_encoding_resumes_to_the_same_store(logs, tmp_path, monke
     assert encode_external(fresh)["encoded"] == 0  # a finished store is only checked
 
 
+def test_stage_keys_follow_the_tokens_they_read_not_the_store_around_them(logs, tmp_path, monkeypatch):
+    """Stage 1, Stage 2 and plan keys carry the digest of the store rows their scenes read: the same
+    after the store is extended with other scenes or moved, different once it is rebuilt with other
+    tokens under the same world_model.config_hash."""
+    import shutil
+
+    from walt.stages.plan import plan_entry
+    from walt.stages.planner import planner_key
+    from walt.stages.tokenizer import tokenizer_key
+    from walt.stages.tokens import encode_external
+
+    (tmp_path / "toy_wm.py").write_text(TOY_WORLD_MODEL)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "toy_wm", raising=False)
+    store = tmp_path / "store"
+    names = sorted(p.stem for p in (logs / "test").glob("*.pkl"))
+    narrow, wide = (["experiment=walt", *_real_path(logs, store, t)] for t in (names[:2], None))
+
+    def keys(overrides: list[str]) -> dict[str, object]:
+        cfg = _cfg(tmp_path, overrides)
+        return {
+            "tokenizer": tokenizer_key(cfg)[1],
+            "planner": planner_key(cfg)[1],
+            "plan": plan_entry(cfg, "test").hash,
+        }
+
+    encode_external(_cfg(tmp_path, narrow))
+    before = keys(narrow)
+    assert before["tokenizer"]["world_model"] == "toy-1" and len(before["tokenizer"]["content"]) == 64
+    assert before["planner"]["content"] == before["tokenizer"]["content"]  # both read the train split
+    encode_external(_cfg(tmp_path, wide))  # the store grows by the other test logs' scenes
+    assert keys(narrow) == before
+    moved = tmp_path / "moved"
+    shutil.copytree(store, moved)
+    assert keys([*narrow, f"world_model.store={moved}"]) == before
+    shutil.rmtree(store)  # rebuilt under the same config hash, by a world model with other weights
+    import toy_wm
+
+    monkeypatch.setattr(toy_wm, "W", toy_wm.W * 1.5)
+    encode_external(_cfg(tmp_path, narrow))
+    after = keys(narrow)
+    for stage in ("tokenizer", "planner"):
+        assert after[stage]["content"] != before[stage]["content"], stage
+        assert {k: v for k, v in after[stage].items() if k not in ("content", "tokenizer")} == {
+            k: v for k, v in before[stage].items() if k not in ("content", "tokenizer")
+        }
+    assert after["plan"] != before["plan"]
+
+
 def test_external_encoders_are_named_clearly(tmp_path, monkeypatch):
     from walt.utils.config import ConfigError
 

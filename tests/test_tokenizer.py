@@ -293,3 +293,21 @@ def test_stage_1_resumes_a_build_interrupted_after_its_last_epoch(tiny_root):
     assert (entry / "tokenizer.pt").is_file() and not partial.exists()
     for key in ("val/ade", "val/fde", "val/rec", "val/retrieval_top1"):
         assert after[key] == pytest.approx(before[key], rel=1e-6), key
+
+
+def test_the_tokens_it_aligns_to_key_the_walt_tokenizer(tmp_path):
+    """walt's Stage 1 reads the token store: how its tokens are stored (pooled, their dtype) keys it, as
+    it keys the planner; ae's never reads tokens and keeps its key."""
+    from hydra import compose, initialize_config_dir
+
+    from walt._conf import config_dir
+    from walt.stages.tokenizer import tokenizer_entry
+
+    def entry(*overrides: str):
+        with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+            cfg = compose("train", overrides=[f"paths.root={tmp_path}", "scale=tiny", *overrides])
+        return tokenizer_entry(str(tmp_path), cfg)
+
+    walt, pooled = entry("experiment=walt"), entry("experiment=walt", "tokens.pool=mean")
+    assert walt.hash != pooled.hash and walt.inputs.keys() == {"tokens"}
+    assert entry("experiment=ae").hash == entry("experiment=ae", "tokens.pool=mean").hash

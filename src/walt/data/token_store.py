@@ -347,6 +347,18 @@ class TokenStore:
         except KeyError as e:
             raise KeyError(f"scene {e.args[0]}: not in the token store {self.root}") from None
 
+    def content_digest(self, rows: np.ndarray, tokens: Sequence[str]) -> str:
+        """sha256 identifying what ``rows`` (the rows of scenes ``tokens``) hold: each scene with its shard's
+        sha256 and its place in the shard, plus the dtype and shape. It changes when the store is rebuilt
+        with other tokens for these scenes, not when other scenes are added (new rows go to new shards)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        shard = np.searchsorted(self._starts, rows, side="right") - 1
+        sums = [s["sha256"] for s in self.manifest["shards"]]
+        h = hashlib.sha256(json.dumps([self.manifest["dtype"], list(self.token_shape)]).encode())
+        for token, k, row in sorted(zip((str(t) for t in tokens), shard.tolist(), rows.tolist(), strict=True)):
+            h.update(f"{token} {sums[k]} {row - self._starts[k]}\n".encode())
+        return h.hexdigest()
+
     def read(self, rows: np.ndarray) -> np.ndarray:
         """(B, M, d_w) tokens of ``rows`` (in that order), gathered from the memory-mapped shards."""
         rows = np.asarray(rows, dtype=np.int64)

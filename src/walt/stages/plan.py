@@ -41,12 +41,13 @@ def _split_config(cfg: DictConfig, split: str) -> DictConfig:
 
 def plan_entry(cfg: DictConfig, split: str) -> StageEntry:
     """The plans of ``split`` by this experiment's planner: keyed by the split's scenes and the planner."""
-    from walt.stages.planner import planner_entry, token_inputs
+    from walt.stages.planner import planner_entry
+    from walt.stages.tokens import token_inputs
 
     data = OmegaConf.to_container(cfg.data, resolve=True)
     scenes = {k: data[k] for k in SCENE_KEYS if k != "splits"}
     key = {"split": split, "scenes": OmegaConf.to_container(_split_config(cfg, split), resolve=True) | scenes}
-    inputs = {"planner": planner_entry(cfg.paths.store, cfg).hash} | token_inputs(cfg)
+    inputs = {"planner": planner_entry(cfg.paths.store, cfg).hash} | token_inputs(cfg, (split,))
     return StageStore(cfg.paths.store).entry("plan", key, inputs)
 
 

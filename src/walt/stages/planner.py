@@ -10,12 +10,12 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import EXPERIMENTS, TARGETS, repa_problem
-from walt.stages.data import training_data_key, training_datamodule
+from walt.stages.data import TRAINING_SPLITS, training_data_key, training_datamodule
 from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import PREDICTIONS, StageEntry, StageStore
 from walt.stages.tokenizer import tokenizer_entry
-from walt.stages.tokens import tokens_entry
+from walt.stages.tokens import token_inputs
 from walt.utils.config import plain
 from walt.utils.io import atomic_write_pickle
 
@@ -39,13 +39,6 @@ def planner_tokenizer(cfg: DictConfig) -> StageEntry | None:
     return tokenizer_entry(cfg.paths.store, cfg)
 
 
-def token_inputs(cfg: DictConfig) -> dict[str, str]:
-    """What identifies the world-model tokens the planner is conditioned on."""
-    if cfg.world_model.kind == "external":
-        return {"token_store": str(cfg.data.token_store), "world_model": str(cfg.data.token_store_hash)}
-    return {"tokens": tokens_entry(cfg.paths.store, cfg).hash}
-
-
 def planner_key(cfg: DictConfig) -> tuple[dict, dict]:
     p = cfg.planner
     if p.target not in TARGETS:
@@ -66,7 +59,7 @@ def planner_key(cfg: DictConfig) -> tuple[dict, dict]:
     }
     if uses_repa(cfg):
         key["repa"] = plain(p.repa)
-    inputs = token_inputs(cfg)
+    inputs = token_inputs(cfg, TRAINING_SPLITS)
     tok = planner_tokenizer(cfg)
     if tok is not None:
         inputs["tokenizer"] = tok.hash

@@ -9,10 +9,11 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import OBJECTIVES
-from walt.stages.data import training_data_key, training_datamodule
+from walt.stages.data import TRAINING_SPLITS, training_data_key, training_datamodule
 from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
+from walt.stages.tokens import token_inputs
 from walt.utils.config import plain
 
 log = logging.getLogger(__name__)
@@ -41,7 +42,7 @@ def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
     inputs = {}
     if objective == "walt":
         key |= {"lambda_align": t.lambda_align, "align": plain(t.align)}
-        inputs["world_model"] = str(OmegaConf.select(cfg, "data.token_store_hash"))
+        inputs |= token_inputs(cfg, TRAINING_SPLITS)
     if objective == "jepa":
         key["jepa"] = plain(t.jepa)
     return key, inputs

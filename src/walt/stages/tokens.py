@@ -45,6 +45,61 @@ def token_store_hash(cfg: DictConfig) -> str | None:
     return world_model_entry(cfg.paths.store, cfg).hash if _embedded_tokens(cfg) else None
 
 
+def token_inputs(cfg: DictConfig, splits: tuple[str, ...]) -> dict[str, str]:
+    """What identifies the world-model tokens a stage reads for the scenes of ``splits``, for its key:
+    the embedded world model's token entry (named by its world model and the store options), or, for
+    an external store, the world model's config hash and ``TokenStore.content_digest`` of the rows
+    these scenes read. A store rebuilt with other tokens is never paired with entries trained on the
+    old one; a store extended with other scenes (a new test split) or moved to another folder is."""
+    if cfg.world_model.kind == "external":
+        return {
+            "world_model": str(OmegaConf.select(cfg, "data.token_store_hash")),
+            "content": external_token_digest(cfg, splits),
+        }
+    return {"tokens": tokens_entry(cfg.paths.store, cfg).hash}
+
+
+def external_token_digest(cfg: DictConfig, splits: tuple[str, ...]) -> str:
+    """``TokenStore.content_digest`` of the external store's rows of every scene of ``splits`` (those
+    configured); a scene the store lacks is the data module's named error."""
+    from walt.data.token_store import MANIFEST
+    from walt.utils.hashing import config_hash
+
+    root = Path(str(cfg.world_model.store))
+    names = tuple(n for n in splits if OmegaConf.select(cfg, f"data.splits.{n}", default=None) is not None)
+    data = OmegaConf.to_container(cfg.data, resolve=True)
+    data["splits"] = {n: data["splits"][n] for n in names}
+    manifest = root / MANIFEST
+    stamp = (manifest.stat().st_mtime_ns, manifest.stat().st_size) if manifest.is_file() else None
+    expected = OmegaConf.select(cfg, "data.token_store_hash")
+    return _digest(str(root), expected, stamp, config_hash(data), names, cfg)
+
+
+_DIGESTS: dict[tuple, str] = {}  # per process: the stages of one run ask for the same digest several times
+
+
+def _digest(root: str, expected: str | None, stamp, data_key: str, names: tuple[str, ...], cfg: DictConfig) -> str:
+    from hydra.utils import instantiate
+
+    from walt.data.dataset import token_rows
+    from walt.data.token_store import TokenStore
+    from walt.stages.data import only_splits
+
+    key = (root, expected, stamp, data_key, names)
+    if key not in _DIGESTS:
+        store = TokenStore(root, expected)
+        datamodule = instantiate(
+            cfg.data, splits=only_splits(cfg, *names), token_store=None, token_store_hash=None, progress=False
+        )
+        tokens, rows = [], []
+        for name, split in datamodule.build_splits().items():
+            split_tokens = split.index.tokens
+            rows.append(token_rows(store, split_tokens, name))
+            tokens += split_tokens.tolist()
+        _DIGESTS[key] = store.content_digest(np.concatenate(rows) if rows else np.zeros(0, np.int64), tokens)
+    return _DIGESTS[key]
+
+
 def encode_splits(
     encoder: torch.nn.Module, bev_dir: Path, out: Path, cfg: DictConfig, name: str, config_hash: str
 ) -> None:
