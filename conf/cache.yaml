@@ -18,6 +18,7 @@ hydra:
              walt-cache data=navsim world_model=external world_model.name=NAME world_model.store=DIR
                         world_model.config_hash=CKPT world_model.encoder=package.module:function [...]
              walt-cache verify <token-store directory>     recompute and check every shard's sha256
+             walt-cache --force [...]                       encode every scene again (tokens.rebuild=true)
         tokens.dtype=float16|float32   stored precision (default float16)
         tokens.pool=null|mean|avg4x4   store the grid as it is, its mean, or pooled to 4 x 4
         tokens.batch_size=N            scenes per encoder batch
@@ -25,6 +26,8 @@ hydra:
                                        makes F a factory called once; only scenes the store lacks are
                                        encoded (an interrupted run resumes, a new split is added)
         world_model.grid=[h,w]         the tokens' grid, for tokens.pool and planner.model.cond_pool
+      A damaged store (a shard or the manifest no longer matches what was written) is repaired by
+      walt-cache itself: the intact shards before the damage are kept and the rest is encoded again.
       Example: walt-cache scale=tiny && walt-cache verify walt-outputs/store/tokens/<hash>
     footer: |
       The store lands in ${paths.store}/tokens/<hash>/ (docs/world.md); every walt-train override applies.

@@ -173,6 +173,46 @@ def test_non_finite_tokens_stop_training_with_a_named_error_and_nothing_is_final
     ).is_complete()
 
 
+def test_a_damaged_token_entry_is_repaired_and_force_encodes_it_again(pipeline, tmp_path):
+    """A shard of a complete token entry damaged in place: training stops naming it and what to run;
+    walt-cache keeps the intact shards before it and encodes the rest, ending with the store as it was
+    built; walt-cache --force encodes everything again, to the same store."""
+    source, _ = pipeline
+    for stage in ("world", "bev", "world_model", "data"):
+        shutil.copytree(source / "walt-outputs" / "store" / stage, tmp_path / "walt-outputs" / "store" / stage)
+    small = "tokens.shard_rows=64"
+    out = _run(tmp_path, small, app="walt-cache")
+    assert out.returncode == 0, out.stderr[-3000:]
+    (store,) = [p for p in (tmp_path / "walt-outputs" / "store" / "tokens").iterdir() if p.is_dir()]
+    built = {p.name: p.read_bytes() for p in store.glob("tokens-*.npy")} | {
+        "manifest": (store / "manifest.json").read_bytes()
+    }
+    assert len(built) > 3
+    shard = store / "tokens-00001.npy"
+    data = bytearray(shard.read_bytes())
+    data[-3] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    out = _run(tmp_path, small, "experiment=raw", "stage=planner")
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-3000:]
+    assert (
+        "tokens-00001.npy: checksum mismatch" in out.stderr and "run walt-cache with this run's options" in out.stderr
+    )
+    out = _run(tmp_path, small, app="walt-cache")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "repairing it: the 64 rows before the damage are kept" in out.stdout + out.stderr
+    again = {p.name: p.read_bytes() for p in store.glob("tokens-*.npy")} | {
+        "manifest": (store / "manifest.json").read_bytes()
+    }
+    assert again == built and not store.with_name(store.name + ".partial").exists()
+    out = _run(tmp_path, small, "--force", app="walt-cache")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "every scene is encoded again" in out.stdout + out.stderr
+    forced = {p.name: p.read_bytes() for p in store.glob("tokens-*.npy")} | {
+        "manifest": (store / "manifest.json").read_bytes()
+    }
+    assert forced == built
+
+
 def test_bad_predictions_name_the_file_the_scene_and_the_problem(tmp_path):
     import pickle
 

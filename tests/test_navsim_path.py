@@ -208,6 +208,16 @@ def test_an_interrupted_encoding_resumes_to_the_same_store(logs, tmp_path, monke
     assert a.manifest["tokens"] == b.manifest["tokens"] and a.manifest["shards"] == b.manifest["shards"]
     assert np.array_equal(a.read(np.arange(len(a))), b.read(np.arange(len(b))))
     assert encode_external(fresh)["encoded"] == 0  # a finished store is only checked
+    shard = tmp_path / "resumed" / "tokens-00001.npy"  # damaged in place: repaired from that shard on
+    data = bytearray(shard.read_bytes())
+    data[-1] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    assert encode_external(resumed)["encoded"] == len(b) - 16
+    a = TokenStore(tmp_path / "resumed", "toy-1")
+    assert a.manifest == b.manifest and np.array_equal(a.read(np.arange(len(a))), b.read(np.arange(len(b))))
+    rebuild = _cfg(tmp_path, [*_real_path(logs, tmp_path / "resumed", val=True), *small, "tokens.rebuild=true"])
+    assert encode_external(rebuild)["encoded"] == len(b)  # walt-cache --force
+    assert TokenStore(tmp_path / "resumed", "toy-1").manifest == b.manifest
 
 
 def test_stage_keys_follow_the_tokens_they_read_not_the_store_around_them(logs, tmp_path, monkeypatch):

@@ -158,6 +158,42 @@ def test_a_store_is_checked_when_opened_not_only_by_verify(tmp_path):
         assert str(root) in str(pytest.raises(TokenStoreError, TokenStore, root).value)
 
 
+def test_a_damaged_store_is_repaired_from_its_first_damaged_shard(tmp_path):
+    from walt.data.token_store import TokenStoreDamaged, clear_store, repair_store
+
+    tokens, values = _rows(35)
+    whole, store = tmp_path / "whole", tmp_path / "store"
+    for root in (whole, store):
+        w = _writer(root)
+        w.append(tokens, values)
+        w.close(["all"])
+    shard = store / "tokens-00002.npy"
+    data = bytearray(shard.read_bytes())
+    data[-1] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    with pytest.raises(TokenStoreDamaged, match="tokens-00002.npy: checksum mismatch.*run walt-cache"):
+        TokenStore(store, "h1")
+    assert repair_store(store) == 20  # shards 0 and 1 are intact and kept; 2 and 3 are encoded again
+    assert sorted(p.name for p in store.iterdir()) == ["progress.json", "tokens-00000.npy", "tokens-00001.npy"]
+    w = TokenStoreWriter.reopen(store)
+    assert w.rows_done == 20
+    w.append(tokens[20:], values[20:])
+    w.close(["all"])
+    a, b = TokenStore(whole, "h1"), TokenStore(store, "h1")
+    assert a.manifest == b.manifest  # the same shards, checksums and row map as a store never damaged
+    (store / "manifest.json").write_text("{")  # a damaged manifest: every shard intact, a new manifest
+    with pytest.raises(TokenStoreDamaged, match="unreadable manifest"):
+        TokenStore(store, "h1")
+    assert repair_store(store) == 35
+    TokenStoreWriter.reopen(store).close(["all"])
+    assert TokenStore(store, "h1").manifest == a.manifest
+    (store / "progress.json").write_text("[")  # nothing to trust: cleared, other files left alone
+    (store / "README").write_text("mine")
+    assert repair_store(store) == 0 and sorted(p.name for p in store.iterdir()) == ["README"]
+    clear_store(whole)
+    assert not list(whole.iterdir())
+
+
 def test_bad_rows_are_refused(tmp_path):
     w = _writer(tmp_path)
     with pytest.raises(TokenStoreError, match=r"expected 2 rows of tokens \(4, 3\)"):

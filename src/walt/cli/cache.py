@@ -1,5 +1,5 @@
 """``walt-cache``: ``walt-train stage=tokens`` under its own name (``conf/cache.yaml``); ``walt-cache verify
-DIR`` checks a store."""
+DIR`` checks a store; ``walt-cache --force`` (``tokens.rebuild=true``) encodes every scene again."""
 
 from __future__ import annotations
 
@@ -26,6 +26,8 @@ def main() -> None:
             sys.exit(f"walt-cache verify: {e}")
         print(f"{args[1]}: {len(store)} scenes, {len(store.manifest['shards'])} shards, every checksum matches")
         return
+    if "--force" in args:  # Hydra has no flags of its own kind: the same as tokens.rebuild=true
+        sys.argv = [sys.argv[0], *(a for a in args if a != "--force"), "tokens.rebuild=true"]
     encode()
 
 

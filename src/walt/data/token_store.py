@@ -16,7 +16,10 @@ last complete shard without duplicate or missing rows. The manifest is written l
 Opening a store checks it before any row is read: the row map must be a bijection onto the rows and
 match the digest the writer recorded, split ranges must lie inside the rows, and every shard's
 sha256 must match (computed on first use and remembered in ``verified.json`` by size, mtime and
-inode, so it is paid once). Anything else is a ``TokenStoreError`` naming the file or the scene.
+inode, so it is paid once). Anything else is a ``TokenStoreError`` naming the file or the scene;
+files that no longer match what the writer recorded are a ``TokenStoreDamaged``, which
+``repair_store`` turns back into a store under construction that keeps every intact shard before
+the first damaged one, so the writer re-encodes only the rest (``walt-cache`` does this itself).
 """
 
 from __future__ import annotations
@@ -40,6 +43,17 @@ SHARD_BYTES = 1 << 30
 
 class TokenStoreError(ValueError):
     """A token store that cannot be used as it is; the message names the file or scene token."""
+
+
+class TokenStoreDamaged(TokenStoreError):
+    """The store's files do not match what its writer recorded: a shard's checksum, shape or rows, or
+    the row map. ``repair_store`` keeps what is intact; a store of another world model is not damaged."""
+
+
+REPAIR = (
+    "run walt-cache with this run's options to repair it (it re-encodes from the first damaged shard; "
+    "walt-cache --force re-encodes everything)"
+)
 
 
 def sha256_file(path: str | Path, chunk: int = 1 << 22) -> str:
@@ -116,6 +130,21 @@ class TokenStoreWriter:
         self.rows_done = self.shards[-1]["rows"][1] if self.shards else 0
         self._buf_tokens: list[str] = []
         self._buf: list[np.ndarray] = []
+
+    @classmethod
+    def reopen(cls, root: str | Path) -> TokenStoreWriter:
+        """The writer of the store under construction in ``root``, with the options it was started with."""
+        meta = json.loads((Path(root) / PROGRESS).read_text())["meta"]
+        return cls(
+            root,
+            name=meta["name"],
+            config_hash=meta["config_hash"],
+            token_shape=meta["source_tokens"],
+            grid=meta["grid"],
+            pool=meta["pool"],
+            dtype=meta["dtype"],
+            shard_rows=meta["shard_rows"],
+        )
 
     def _save_progress(self) -> None:
         atomic_write_json(
@@ -216,6 +245,42 @@ def stored_tokens(root: str | Path) -> list[str]:
     return []
 
 
+def clear_store(root: str | Path) -> None:
+    """Delete every file a writer writes in ``root`` (the manifest, the progress, the checks, the
+    shards): the next writer starts from nothing. Other files are left alone."""
+    root = Path(root)
+    for file in [*(root / n for n in (MANIFEST, PROGRESS, VERIFIED)), *root.glob("tokens-*.npy")]:
+        file.unlink(missing_ok=True)
+
+
+def repair_store(root: str | Path) -> int:
+    """Turn a damaged store back into one under construction: keep the shards ``progress.json`` records
+    up to the first whose file is missing or differs from its sha256, delete the others, the manifest
+    and the remembered checks; a writer reopened on it then resumes after the kept rows (their count
+    is returned). A store without a readable ``progress.json`` is cleared (``clear_store``)."""
+    root = Path(root)
+    try:
+        state = json.loads((root / PROGRESS).read_text())
+        shards = list(state["shards"])
+    except (OSError, ValueError, KeyError, TypeError):
+        clear_store(root)
+        return 0
+    kept, rows = [], 0
+    for shard in shards:
+        file = root / shard["file"]
+        if not file.is_file() or shard["rows"][0] != rows or sha256_file(file) != shard["sha256"]:
+            break
+        kept.append(shard)
+        rows = shard["rows"][1]
+    for file in root.glob("tokens-*.npy"):
+        if file.name not in {s["file"] for s in kept}:
+            file.unlink()
+    atomic_write_json(root / PROGRESS, state | {"shards": kept})
+    for name in (MANIFEST, VERIFIED):
+        (root / name).unlink(missing_ok=True)
+    return rows
+
+
 def write_token_store(
     root: str | Path, items: Iterable[tuple[Sequence[str], np.ndarray]], splits: Sequence[str], **writer_args
 ) -> Path:
@@ -240,7 +305,7 @@ class TokenStore:
         try:
             self.manifest = json.loads(path.read_text())
         except json.JSONDecodeError as e:
-            raise TokenStoreError(f"{path}: unreadable manifest ({e})") from None
+            raise TokenStoreDamaged(f"{path}: unreadable manifest ({e}); {REPAIR}") from None
         m = self.manifest
         if m.get("format") != FORMAT or m.get("version") != VERSION:
             raise TokenStoreError(f"{path}: not a {FORMAT} v{VERSION} manifest")
@@ -252,55 +317,60 @@ class TokenStore:
             )
         self.token_shape = tuple(m["token_shape"])
         self.grid = tuple(m["grid"]) if m["grid"] else None
-        self._row = m["tokens"]
-        self._shards, self._starts = [], []
-        expected_rows = 0
-        for shard in m["shards"]:
-            file = self.root / shard["file"]
-            start, end = shard["rows"]
-            if start != expected_rows:
-                raise TokenStoreError(f"{file}: rows start at {start}, expected {expected_rows}")
-            try:
-                arr = np.load(file, mmap_mode="r")
-            except (OSError, ValueError) as e:
-                raise TokenStoreError(f"{file}: unreadable shard ({e})") from None
-            if arr.shape != (end - start, *self.token_shape) or arr.dtype != np.dtype(m["dtype"]):
-                raise TokenStoreError(
-                    f"{file}: holds {arr.dtype} {arr.shape}, the manifest says "
-                    f"{m['dtype']} {(end - start, *self.token_shape)}"
+        try:
+            self._row = m["tokens"]
+            self._shards, self._starts = [], []
+            expected_rows = 0
+            for shard in m["shards"]:
+                file = self.root / shard["file"]
+                start, end = shard["rows"]
+                if start != expected_rows:
+                    raise TokenStoreDamaged(f"{file}: rows start at {start}, expected {expected_rows}")
+                try:
+                    arr = np.load(file, mmap_mode="r")
+                except (OSError, ValueError) as e:
+                    raise TokenStoreDamaged(f"{file}: unreadable shard ({e})") from None
+                if arr.shape != (end - start, *self.token_shape) or arr.dtype != np.dtype(m["dtype"]):
+                    raise TokenStoreDamaged(
+                        f"{file}: holds {arr.dtype} {arr.shape}, the manifest says "
+                        f"{m['dtype']} {(end - start, *self.token_shape)}"
+                    )
+                self._shards.append(arr)
+                self._starts.append(start)
+                expected_rows = end
+            if expected_rows != m["rows"] or len(self._row) != m["rows"]:
+                raise TokenStoreDamaged(
+                    f"{path}: {m['rows']} rows in the manifest, {expected_rows} in the shards, "
+                    f"{len(self._row)} scene tokens"
                 )
-            self._shards.append(arr)
-            self._starts.append(start)
-            expected_rows = end
-        if expected_rows != m["rows"] or len(self._row) != m["rows"]:
-            raise TokenStoreError(
-                f"{path}: {m['rows']} rows in the manifest, {expected_rows} in the shards, "
-                f"{len(self._row)} scene tokens"
-            )
-        self._starts = np.array(self._starts + [expected_rows])
-        self._check_row_map(path)
-        self._check_shards()
+            self._starts = np.array(self._starts + [expected_rows])
+            self._check_row_map(path)
+            self._check_shards()
+        except TokenStoreDamaged as e:
+            raise TokenStoreDamaged(f"{e}; {REPAIR}") from None
 
     def _check_row_map(self, path: Path) -> None:
         n, m = len(self), self.manifest
         try:
             rows = np.fromiter((int(r) for r in self._row.values()), dtype=np.int64, count=len(self._row))
         except (TypeError, ValueError) as e:
-            raise TokenStoreError(f"{path}: the row map holds a row that is not an integer ({e})") from None
+            raise TokenStoreDamaged(f"{path}: the row map holds a row that is not an integer ({e})") from None
         outside = np.flatnonzero((rows < 0) | (rows >= n))
         if len(outside):
             token = list(self._row)[outside[0]]
-            raise TokenStoreError(f"{path}: scene {token} maps to row {rows[outside[0]]}, outside the {n} rows")
+            raise TokenStoreDamaged(f"{path}: scene {token} maps to row {rows[outside[0]]}, outside the {n} rows")
         counts = np.bincount(rows, minlength=n)  # as many entries as rows: no duplicate means a bijection
         if (counts > 1).any():
             row = int(np.flatnonzero(counts > 1)[0])
             scenes = [t for t, r in self._row.items() if int(r) == row]
-            raise TokenStoreError(f"{path}: row {row} belongs to {len(scenes)} scenes ({', '.join(scenes[:3])}), not 1")
+            raise TokenStoreDamaged(
+                f"{path}: row {row} belongs to {len(scenes)} scenes ({', '.join(scenes[:3])}), not 1"
+            )
         if "row_map_sha256" in m and row_map_digest(self._row) != m["row_map_sha256"]:
-            raise TokenStoreError(f"{path}: the row map is not the one written (scene -> row entries were changed)")
+            raise TokenStoreDamaged(f"{path}: the row map is not the one written (scene -> row entries were changed)")
         for split, (start, end) in (m.get("split_rows") or {}).items():
             if not 0 <= start <= end <= n:
-                raise TokenStoreError(f"{path}: split {split} spans rows [{start}, {end}), outside the {n} rows")
+                raise TokenStoreDamaged(f"{path}: split {split} spans rows [{start}, {end}), outside the {n} rows")
 
     def _check_shards(self, remembered: bool = True) -> None:
         """Every shard's sha256 against the manifest, skipping (``remembered``) the shards already
@@ -318,10 +388,7 @@ class TokenStore:
             if cache.get(shard["file"]) == seen:
                 continue
             if sha256_file(file) != shard["sha256"]:
-                raise TokenStoreError(
-                    f"{file}: checksum mismatch (the shard is corrupted or was replaced): rebuild the store "
-                    "(delete it and run walt-cache again)"
-                )
+                raise TokenStoreDamaged(f"{file}: checksum mismatch (the shard is corrupted or was replaced)")
             cache[shard["file"]] = seen
             changed = True
         if changed:
@@ -377,7 +444,10 @@ class TokenStore:
 
     def verify(self) -> None:
         """Recompute every shard's sha256, whatever was checked before; raise naming the first that differs."""
-        self._check_shards(remembered=False)
+        try:
+            self._check_shards(remembered=False)
+        except TokenStoreDamaged as e:
+            raise TokenStoreDamaged(f"{e}; {REPAIR}") from None
 
 
 def store_size_bytes(scenes: int, tokens: int, width: int, dtype: str = "float16") -> int:

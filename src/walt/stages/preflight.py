@@ -49,6 +49,7 @@ CHOICES = {
     "tokens.dtype": ("float16", "float32"),
     **{f"{stage}.optim.schedule": ("constant", "cosine") for stage in ("world_model", "tokenizer", "planner")},
 }
+FLAGS = ("tokens.rebuild", "data.shuffle_tokens", "world_model.progress", "data.progress", "plan.progress")
 ZERO_ALLOWED = {"ego_channels", "dual_blocks", "single_blocks"}  # model fields for which 0 means "none"
 
 
@@ -125,6 +126,10 @@ def check_values(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key, default=None)
         if value is not None and value not in allowed:
             problems.append(f"{key}={value!r}: expected one of {', '.join(allowed)}")
+    for key in FLAGS:
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None and not isinstance(value, bool):
+            problems.append(f"{key}={value!r}: expected true or false")
     if problem := _pool_problem(OmegaConf.select(cfg, "tokens.pool", default=None)):
         problems.append(problem)
     for section, cls in _models().items():

@@ -142,6 +142,18 @@ class StageEntry:
             os.replace(self.partial_path, self.path)
         return self
 
+    def reopen(self) -> Path:
+        """Put a complete entry back under construction (``<hash>.partial/``, without its manifest), so
+        that the next ``ensure`` resumes building it from what it holds; returns that folder."""
+        with self._locked():
+            if self.is_complete():
+                if self.partial_path.exists():
+                    shutil.rmtree(self.partial_path)
+                os.replace(self.path, self.partial_path)
+                (self.partial_path / MANIFEST).unlink()
+                log.info("%s is rebuilt from %s", self.path, self.partial_path)
+        return self.partial_path
+
     @contextlib.contextmanager
     def _locked(self) -> Iterator[None]:
         """Hold the entry's exclusive lock (``<hash>.lock``, which records its holder); while another

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -150,7 +151,15 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
     from hydra.utils import instantiate
 
     from walt.data.dataset import token_rows
-    from walt.data.token_store import TokenStore, TokenStoreWriter, stored_tokens
+    from walt.data.token_store import (
+        MANIFEST,
+        TokenStore,
+        TokenStoreDamaged,
+        TokenStoreWriter,
+        clear_store,
+        repair_store,
+        stored_tokens,
+    )
     from walt.world_model.external import as_token_array, encoder_inputs, load_encoder
 
     w, t = cfg.world_model, cfg.tokens
@@ -160,8 +169,16 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
             "e.g. world_model.config_hash=mymodel-ckpt-3); every run then checks the store carries it"
         )
     root = Path(str(w.store))
-    # a store of another world model is an error, not extended
-    existing = TokenStore(root, str(w.config_hash)) if (root / "manifest.json").is_file() else None
+    old_splits = _recorded_splits(root)
+    if bool(t.get("rebuild")):
+        clear_store(root)
+        log.warning("%s: tokens.rebuild (walt-cache --force): every scene is encoded again", root)
+    elif (root / MANIFEST).is_file():
+        try:  # a store of another world model is an error, not extended
+            TokenStore(root, str(w.config_hash))
+        except TokenStoreDamaged as e:
+            kept = repair_store(root)
+            log.warning("%s; repairing it: the %d rows before the damage are kept, the rest encoded again", e, kept)
     datamodule = instantiate(cfg.data, token_store=None, token_store_hash=None)
     datamodule.setup()
     done = set(stored_tokens(root))
@@ -196,8 +213,9 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
                     writer.append(batch["scene_token"], values)
                     bar.update(len(values))
         bar.close()
-        old = existing.manifest["splits"] if existing is not None else []
-        writer.close(sorted(set(old) | set(datamodule.datasets)))
+    if total or not (root / MANIFEST).is_file():  # new rows, or a repair that kept every row: a new manifest
+        writer = writer if total else TokenStoreWriter.reopen(root)
+        writer.close(sorted(set(old_splits) | set(datamodule.datasets)))
     store = TokenStore(root, str(w.config_hash))  # checks the manifest and every new shard's sha256
     for split, dataset in datamodule.datasets.items():  # every scene of every split is in the store
         token_rows(store, dataset.index.tokens, split)
@@ -219,6 +237,31 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
         "scenes": scenes,
         "token_shape": list(store.token_shape),
     }
+
+
+def _reopen_if_damaged(entry: StageEntry, world_model_hash: str, rebuild: bool) -> None:
+    """A complete token entry that fails its checks on opening (or every one, with ``rebuild``) goes
+    back under construction: repaired, its intact shards kept (cleared, with ``rebuild``), so the
+    encoding that follows resumes after them."""
+    from walt.data.token_store import TokenStore, TokenStoreDamaged, clear_store, repair_store
+
+    if rebuild:
+        log.warning("%s: tokens.rebuild (walt-cache --force): every scene is encoded again", entry.path)
+        clear_store(entry.reopen())
+        return
+    try:
+        TokenStore(entry.path, world_model_hash)
+    except TokenStoreDamaged as e:
+        kept = repair_store(entry.reopen())
+        log.warning("%s; repairing it: the %d rows before the damage are kept, the rest encoded again", e, kept)
+
+
+def _recorded_splits(root: Path) -> list[str]:
+    """The splits a store's manifest lists (kept when the store is extended or repaired), if readable."""
+    try:
+        return list(json.loads((root / "manifest.json").read_text())["splits"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
 
 
 def _applies(cfg: DictConfig) -> bool:
@@ -250,6 +293,8 @@ def run_tokens(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     if not wm.is_complete():
         raise FileNotFoundError(f"world model {wm.hash} is not trained yet: run walt-train stage=world_model first")
     entry = tokens_entry(cfg.paths.store, cfg)
+    if entry.is_complete():
+        _reopen_if_damaged(entry, wm.hash, bool(cfg.tokens.get("rebuild")))
     if not entry.is_complete():
         encoder = load_encoder(wm.export)
         entry.ensure(lambda work: encode_splits(encoder, bev_dir, work, cfg, str(cfg.world_model.name), wm.hash))

@@ -83,7 +83,7 @@ class StopOnNonFinite(Callback):
         raise NonFiniteError(
             f"{type(pl_module).__name__}: the training loss is {float(loss.detach().float().mean())} at epoch "
             f"{trainer.current_epoch}, batch {batch_idx}{where}; if it reads world-model tokens, check them "
-            "(walt-cache verify <token store>) and rebuild a damaged store"
+            "(walt-cache verify <token store>; walt-cache --force with this run's options encodes them again)"
         )
 
 
