@@ -195,6 +195,8 @@ def test_a_damaged_store_is_repaired_from_its_first_damaged_shard(tmp_path):
 
 
 def test_bad_rows_are_refused(tmp_path):
+    with pytest.raises(TokenStoreError, match="shard_rows=0, expected at least 1"):
+        TokenStoreWriter(tmp_path / "s", name="t", config_hash="h", token_shape=(4, 3), shard_rows=0)
     w = _writer(tmp_path)
     with pytest.raises(TokenStoreError, match=r"expected 2 rows of tokens \(4, 3\)"):
         w.append(["a", "b"], np.zeros((2, 5, 3)))

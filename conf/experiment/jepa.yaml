@@ -3,6 +3,5 @@
 experiment_name: jepa
 tokenizer:
   objective: jepa
-  lambda_align: 0.0
 planner:
   target: latent

@@ -4,7 +4,6 @@
 experiment_name: repa
 tokenizer:
   objective: jepa
-  lambda_align: 0.0
 planner:
   target: raw
   repa:

@@ -31,6 +31,7 @@ help:
     $APP_CONFIG_GROUPS
 
     == Seeds ==
-    seed (runs), world.seed, world_model.seed
+    seed (Stage 1 and Stage 2 of a run; data.seed follows it), planner.flow.sample_seed (the plans'
+    starting noise), world.seed (the embedded world), world_model.seed (the embedded world model)
 
     ${hydra.help.footer}

@@ -1,7 +1,7 @@
 # lightning.pytorch.Trainer arguments shared by every training stage. Epochs are each stage's own
-# (world_model.train.epochs, tokenizer.train.epochs, planner.train.epochs), not set here.
+# (world_model.train.epochs, tokenizer.train.epochs, planner.train.epochs), not set here; each stage
+# trains inside its stage-store entry (its default_root_dir).
 _target_: lightning.pytorch.Trainer
-default_root_dir: ${paths.output_dir}
 accelerator: cpu
 devices: 1
 num_nodes: 1

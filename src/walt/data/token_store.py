@@ -107,6 +107,8 @@ class TokenStoreWriter:
         self.dtype = np.dtype(dtype)
         if shard_rows is None:  # about 1 GiB per shard: few shards, so most batches are one fancy-indexed copy
             shard_rows = max(1, SHARD_BYTES // (int(np.prod(self.token_shape)) * self.dtype.itemsize))
+        if int(shard_rows) < 1:
+            raise TokenStoreError(f"{self.root}: shard_rows={shard_rows}, expected at least 1 row per shard")
         self.meta = {
             "name": name,
             "config_hash": config_hash,

@@ -31,6 +31,10 @@ class OptimConfig:
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
         if self.schedule not in SCHEDULES:
             raise ValueError(f"unknown lr schedule {self.schedule!r}; expected one of {SCHEDULES}")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(f"betas {list(self.betas)}: expected two numbers in [0, 1)")
+        if not 0.0 <= self.floor <= 1.0:
+            raise ValueError(f"floor {self.floor}: the last step's rate is a fraction of the peak, in [0, 1]")
 
 
 def no_weight_decay_names(module: nn.Module) -> set[str]:

@@ -50,6 +50,8 @@ class PlannerConfig:
         object.__setattr__(self, "cond_pool", _pair(self.cond_pool))
         if self.hidden % self.heads or (self.hidden // self.heads) % 2:
             raise ValueError(f"hidden {self.hidden} must split into {self.heads} heads of even size")
+        if not self.mlp_ratio > 0 or not self.rope_theta > 0:
+            raise ValueError(f"mlp_ratio {self.mlp_ratio} and rope_theta {self.rope_theta} must be > 0")
         if (self.cond_pos or self.cond_pool) and self.cond_grid is None:
             raise ValueError(
                 "the condition tokens have no grid (the token store records none): "

@@ -33,6 +33,21 @@ COUNTS = {
     "data.index_workers": 0,
     "seed": 0,
     "checkpoint_every_n_steps": 0,
+    "tokens.shard_rows": 1,
+    "tokenizer.align.hidden": 1,
+    "tokenizer.jepa.sigreg_reference_batch": 1,
+    "tokenizer.jepa.slices": 1,
+    "tokenizer.jepa.knots": 3,
+    **{f"tokenizer.jepa.predictor.{key}": 1 for key in ("hidden", "depth", "heads")},
+    "planner.repa.hidden": 1,
+    "planner.flow.sample_seed": 0,
+    "data.seed": 0,
+    "data.eval_batch_size": 1,
+    "data.num_history_frames": 1,
+    "data.num_future_frames": 8,
+    "world.seed": 0,
+    "world_model.seed": 0,
+    "world_model.grid.size": 1,
 }
 # numbers that must be >= the minimum (> it where the minimum is given as ``(m, "exclusive")``)
 NUMBERS = {
@@ -44,12 +59,35 @@ NUMBERS = {
     **{f"{stage}.optim.weight_decay": 0.0 for stage in ("world_model", "tokenizer", "planner")},
     **{f"{stage}.optim.floor": 0.0 for stage in ("world_model", "tokenizer", "planner")},
     **{f"{stage}.optim.lr": (0.0, "exclusive") for stage in ("world_model", "tokenizer", "planner")},
+    "world_model.pos_weight": (0.0, "exclusive"),
+    "world_model.grid.resolution": (0.0, "exclusive"),
+    "tokenizer.align.init_temperature": (0.0, "exclusive"),
+    "tokenizer.align.max_scale": 1.0,
+    "tokenizer.jepa.t_max": (0.0, "exclusive"),
+    "data.spacing_tolerance_s": 0.0,
 }
 CHOICES = {
+    "world.kind": ("embedded", "navsim"),
+    "world_model.kind": ("embedded", "external"),
+    "tokenizer.objective": OBJECTIVES,
+    "tokenizer.model.num_poses": (8,),  # the data's trajectories: 8 poses at 2 Hz
+    "planner.model.ego_channels": (0, 8),  # none, or the data's 8 ego-status channels
+    "plan.export.version": ("v1", "v2"),
     "tokens.dtype": ("float16", "float32"),
     **{f"{stage}.optim.schedule": ("constant", "cosine") for stage in ("world_model", "tokenizer", "planner")},
 }
-FLAGS = ("tokens.rebuild", "data.shuffle_tokens", "world_model.progress", "data.progress", "plan.progress")
+FLAGS = (
+    "tokens.rebuild",
+    *(f"data.{key}" for key in ("shuffle_tokens", "has_route", "strict", "skip_bad", "skip_irregular", "progress")),
+    *(f"{section}.progress" for section in ("world", "world_model", "plan", "eval")),
+    "eval.human_filter",
+    *(
+        f"{stage}.{key}"
+        for stage in ("world_model", "tokenizer", "planner")
+        for key in ("compile", "optim.decay_vectors")
+    ),
+)
+BASELINES = ("human", "constant_velocity")
 ZERO_ALLOWED = {"ego_channels", "dual_blocks", "single_blocks"}  # model fields for which 0 means "none"
 
 
@@ -91,6 +129,8 @@ def _field_problem(key: str, value, hint) -> str | None:
         )
         if not positive:
             return f"{key}={value!r}: expected a list of positive integers"
+        if Ellipsis not in args and len(seq) != len(args):
+            return f"{key}={seq!r}: expected {len(args)} positive integers"
     return None
 
 
@@ -115,19 +155,19 @@ def check_values(cfg: DictConfig) -> None:
     of Stage 1)."""
     problems = []
     for key, least in COUNTS.items():
-        value = OmegaConf.select(cfg, key, default=None)
+        value = _select(cfg, key)
         if value is not None and (problem := _count_problem(key, value, least)):
             problems.append(problem)
     for key, least in NUMBERS.items():
-        value = OmegaConf.select(cfg, key, default=None)
+        value = _select(cfg, key)
         if value is not None and (problem := _number_problem(key, value, least)):
             problems.append(problem)
     for key, allowed in CHOICES.items():
-        value = OmegaConf.select(cfg, key, default=None)
+        value = _select(cfg, key)
         if value is not None and value not in allowed:
-            problems.append(f"{key}={value!r}: expected one of {', '.join(allowed)}")
+            problems.append(f"{key}={value!r}: expected one of {', '.join(map(str, allowed))}")
     for key in FLAGS:
-        value = OmegaConf.select(cfg, key, default=None)
+        value = _select(cfg, key)
         if value is not None and not isinstance(value, bool):
             problems.append(f"{key}={value!r}: expected true or false")
     if problem := _pool_problem(OmegaConf.select(cfg, "tokens.pool", default=None)):
@@ -141,8 +181,112 @@ def check_values(cfg: DictConfig) -> None:
             value = fields.get(f.name) if f.name in fields else None
             if f.name in fields and (problem := _field_problem(f"{section}.{f.name}", value, hints[f.name])):
                 problems.append(problem)
+    problems += _relation_problems(cfg)
+    if not problems:  # each value of the right type: what the model configs' own checks say of them
+        problems += _dataclass_problems(cfg)
     if problems:
         raise ConfigError("; ".join(problems))
+
+
+def _relation_problems(cfg: DictConfig) -> list[str]:
+    """Values that are valid alone but not together, or not in the shape they must have."""
+    problems = []
+    seed, data_seed = OmegaConf.select(cfg, "seed"), OmegaConf.select(cfg, "data.seed", default=None)
+    if data_seed is not None and data_seed != seed:
+        problems.append(
+            f"data.seed={data_seed!r} differs from seed={seed!r}: data.seed follows seed (the training stages "
+            f"are keyed by seed), so set seed={data_seed!r} instead"
+        )
+    knots = OmegaConf.select(cfg, "tokenizer.jepa.knots", default=None)
+    if isinstance(knots, int) and not isinstance(knots, bool) and knots % 2 == 0:
+        problems.append(f"tokenizer.jepa.knots={knots}: Simpson's rule needs an odd number of knots")
+    predictor = OmegaConf.select(cfg, "tokenizer.jepa.predictor", default=None)
+    counts = predictor is not None and all(_is_count(predictor.get(k)) for k in ("hidden", "heads"))
+    if counts and predictor.hidden % predictor.heads:
+        problems.append(
+            f"tokenizer.jepa.predictor.hidden={predictor.hidden} is not divisible by its {predictor.heads} heads"
+        )
+    for name, spec in (OmegaConf.select(cfg, "data.splits", default=None) or {}).items():
+        if spec is None:
+            continue
+        for key, least in (("num_future_frames", 8), ("frame_interval", 1)):
+            value = spec.get(key)
+            if value is not None and (problem := _count_problem(f"data.splits.{name}.{key}", value, least)):
+                problems.append(problem)
+    grid = OmegaConf.select(cfg, "world_model.grid", default=None) if _external(cfg) else None
+    if grid is not None and not (OmegaConf.is_list(grid) and len(grid) == 2 and all(_is_count(v) for v in grid)):
+        problems.append(f"world_model.grid={_plain(grid)!r}: expected [h, w], two positive integers")
+    if OmegaConf.select(cfg, "callbacks.lr_monitor", default=None) and not OmegaConf.select(cfg, "logger"):
+        problems.append("callbacks.lr_monitor needs a logger: with ~logger (no logger) set callbacks=none")
+    baselines = OmegaConf.select(cfg, "eval.baselines", default=None)
+    if baselines is not None:
+        unknown = [b for b in baselines if b not in BASELINES] if OmegaConf.is_list(baselines) else [baselines]
+        if unknown:
+            problems.append(f"eval.baselines: {unknown} are not baselines (expected some of {', '.join(BASELINES)})")
+    return problems
+
+
+def _select(cfg: DictConfig, key: str):
+    """``cfg``'s value at ``key``, or ``None`` where there is none (also where a step of the path is a
+    list, e.g. ``world_model.grid.size`` with an external world model's ``grid: [h, w]``)."""
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        return OmegaConf.select(cfg, key, default=None)
+    except OmegaConfBaseException:
+        return None
+
+
+def _external(cfg: DictConfig) -> bool:
+    return OmegaConf.select(cfg, "world_model.kind", default=None) == "external"
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
+def _plain(value):
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+
+
+def _dataclass_problems(cfg: DictConfig) -> list[str]:
+    """Build each model and optimiser config from its section, as its stage will, so that their own
+    checks (head sizes, the raster against the token grid, the GroupNorm widths, betas, ...) run now;
+    fields the data decides are given values that pass (the token grid has its own check)."""
+    from walt.models.optim import OptimConfig
+    from walt.models.planner import PlannerConfig
+    from walt.models.tokenizer import TokenizerConfig
+    from walt.world_model.model import WorldModelConfig
+
+    def fields(section: str) -> dict | None:
+        value = OmegaConf.select(cfg, section, default=None)
+        if value is None:
+            return None
+        return {k: v for k, v in OmegaConf.to_container(value, resolve=True).items() if k != "_target_"}
+
+    builds = {
+        "tokenizer.model": lambda f: TokenizerConfig(**f),
+        "planner.model": lambda f: PlannerConfig(
+            num_tokens=8, in_channels=3, cond_channels=1, cond_grid=f.get("cond_pool") or (1, 1), **f
+        ),
+        **{f"{stage}.optim": lambda f: OptimConfig(**f) for stage in ("world_model", "tokenizer", "planner")},
+    }
+    if OmegaConf.select(cfg, "world_model.kind", default=None) == "embedded":
+        size = OmegaConf.select(cfg, "world_model.grid.size", default=None)
+        builds["world_model.model"] = lambda f: WorldModelConfig(
+            **{k: v for k, v in f.items() if k in {x.name for x in dataclasses.fields(WorldModelConfig)}}, raster=size
+        )
+    problems = []
+    for section, build in builds.items():
+        values = fields(section)
+        if values is None:
+            continue
+        try:
+            build(values)
+        except (TypeError, ValueError, IndexError) as e:
+            where = f"{section} (with world_model.grid.size)" if section == "world_model.model" else section
+            problems.append(f"{where}: {e}")
+    return problems
 
 
 NO_TOKENS = (
@@ -211,10 +355,36 @@ def check_condition_grid(cfg: DictConfig) -> None:
         )
 
 
+def check_splits(cfg: DictConfig) -> None:
+    """The splits the plan and eval stages of this run work on exist, before anything trains (they run
+    last); a map folder given for real logs exists (without one every lane's limit would be 15 m/s)."""
+    from pathlib import Path
+
+    from walt.stages import stage_plan
+
+    names = {s.name for s in stage_plan(cfg)}
+    configured = [k for k, v in (OmegaConf.select(cfg, "data.splits") or {}).items() if v is not None]
+    wanted = {"plan.split": "plan" in names, "eval.split": bool(names & {"reference", "eval"})}
+    for key, used in wanted.items():
+        split = OmegaConf.select(cfg, key, default=None)
+        if used and split not in configured:
+            raise ConfigError(
+                f"{key}={split!r} is not a configured split (data.splits has {', '.join(configured)}); point one "
+                "at the logs, e.g. data.splits.test.logs_dir=<dir>"
+            )
+    embedded = OmegaConf.select(cfg, "world.kind") == "embedded"
+    if wanted["eval.split"] and embedded and cfg.eval.split not in ("val", "test"):
+        raise ConfigError(f"eval.split={cfg.eval.split!r}: the embedded world has metric caches for val and test only")
+    maps = OmegaConf.select(cfg, "eval.maps", default=None) if not embedded else None
+    if "reference" in names and maps is not None and not Path(str(maps)).is_dir():
+        raise ConfigError(f"eval.maps={maps}: no such folder (null: a 15 m/s speed limit on every lane)")
+
+
 def check(cfg: DictConfig) -> None:
     """Raise :class:`ConfigError` for values of the wrong type, mismatched dimensions and impossible combinations."""
     check_values(cfg)
     check_tokens(cfg)
+    check_splits(cfg)
     tok = OmegaConf.select(cfg, "tokenizer.model")
     planner = OmegaConf.select(cfg, "planner")
     if tok is not None and tok.num_poses % tok.num_tokens:

@@ -47,6 +47,9 @@ def reference_entry(cfg: DictConfig) -> StageEntry:
     inputs = {"world": world_entry(cfg.paths.store, cfg.world).hash} if cfg.world.kind == "embedded" else {}
     if cfg.world.kind != "embedded":
         key["metric_cache"] = str(cfg.eval.metric_cache)
+    maps = str(cfg.eval.maps) if cfg.eval.maps else None
+    if cfg.world.kind != "embedded" or maps != str(world_entry(cfg.paths.store, cfg.world).path / "maps"):
+        key["maps"] = maps  # the speed limits (the embedded world's own maps are named by its hash)
     return StageStore(cfg.paths.store).entry("reference", key, inputs)
 
 

@@ -32,6 +32,9 @@ class WorldModelConfig:
             raise ValueError(f"raster {self.raster} must be grid {self.grid} times a power of two >= 2")
         if self.d_model % self.heads:
             raise ValueError(f"d_model {self.d_model} is not divisible by {self.heads} heads")
+        for c in (self.width * 2**k for k in range(self.downsamples)):  # GroupNorm(min(8, c), c) per stride
+            if c % min(8, c):
+                raise ValueError(f"width {self.width}: its stride's {c} channels do not split into 8 groups")
 
     @property
     def tokens(self) -> int:
