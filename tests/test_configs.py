@@ -263,6 +263,7 @@ def test_the_shipped_configs_pass_the_start_up_checks(tmp_path, overrides):
         ("data.strict=maybe", "data.strict='maybe': expected true or false"),
         ("world.kind=foo", "world.kind='foo': expected one of embedded, navsim"),
         ("world.seed=-1", "world.seed=-1: must be >= 0"),
+        ("world.logs.train=abc", "world: world.logs.train must be an integer >= 0, got 'abc'"),
         ("plan.split=navtest", "plan.split='navtest' is not a configured split (data.splits has train, val, test)"),
         ("eval.split=train", "eval.split='train': the embedded world has metric caches for val and test only"),
         ("eval.baselines=[human,oracle]", "eval.baselines: ['oracle'] are not baselines"),

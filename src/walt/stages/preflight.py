@@ -149,10 +149,25 @@ def _pool_problem(value) -> str | None:
     return f"tokens.pool={value!r}: expected null, mean or avg<h>x<w>"
 
 
+def check_world(cfg: DictConfig) -> None:
+    """The embedded world's options, first: the stage-store paths of everything else are resolved from
+    them (``${walt_world:}``), so a bad one would otherwise surface as an interpolation traceback."""
+    from walt.data.synth.config import WorldConfig
+
+    world = OmegaConf.select(cfg, "world", default=None)
+    if world is None or world.get("kind") != "embedded":
+        return
+    try:
+        WorldConfig.from_dict(OmegaConf.to_container(world, resolve=True))
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"world: {e}") from None
+
+
 def check_values(cfg: DictConfig) -> None:
     """Counts, numbers, choices and model fields of the right type and range, before any stage runs
     (a typo such as ``planner.train.epochs=two`` fails here, not when the planner starts after hours
     of Stage 1)."""
+    check_world(cfg)
     problems = []
     for key, least in COUNTS.items():
         value = _select(cfg, key)
