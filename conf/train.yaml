@@ -23,4 +23,4 @@ experiment_name: null   # set by experiment=<name>
 seed: 0             # Stage 1 and Stage 2: initialisation, batch order (data.seed follows it), masks, noise;
                     # the plans' starting noise is planner.flow.sample_seed's, the world's world.seed's
 checkpoint_every_n_steps: 0   # training stages also write last.ckpt every N steps inside an epoch (0: after
-                              # each epoch only); a killed run resumes at that batch (docs/stages.md)
+                              # each epoch only); a killed run resumes at that batch (docs/training.md)

@@ -55,7 +55,7 @@ def test_every_experiment_runs_end_to_end_and_writes_results(root, experiment):
     ("overrides", "message"),
     [
         (["experiment=nope"], "Could not find 'experiment/nope'"),
-        (["experiment=repa", "tokenizer.model.num_tokens=3"], "not divisible"),
+        (["experiment=repa", "tokenizer.model.num_tokens=3"], "8 waypoints do not split into 3 tokens"),
         (["experiment=walt", "planner.model.cond_pool=[3,3]"], "does not divide the world model"),
         (["experiment=raw", "planner.repa.weight=0.1"], "JEPA-Traj tokenizer"),
         (["experiment=walt", "eval.version=v3"], "expected v1, v2 or both"),

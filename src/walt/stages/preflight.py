@@ -400,13 +400,7 @@ def check(cfg: DictConfig) -> None:
     check_values(cfg)
     check_tokens(cfg)
     check_splits(cfg)
-    tok = OmegaConf.select(cfg, "tokenizer.model")
     planner = OmegaConf.select(cfg, "planner")
-    if tok is not None and tok.num_poses % tok.num_tokens:
-        raise ConfigError(
-            f"tokenizer.model.num_poses={tok.num_poses} is not divisible into tokenizer.model.num_tokens="
-            f"{tok.num_tokens} tokens of equal length"
-        )
     if planner is None or planner.target is None:
         return
     if planner.target not in TARGETS:
@@ -414,11 +408,8 @@ def check(cfg: DictConfig) -> None:
     objective = OmegaConf.select(cfg, "tokenizer.objective")
     if planner.target == "latent" and objective is None:
         raise ConfigError(f"planner.target=latent needs a Stage 1 tokenizer (tokenizer.objective: {OBJECTIVES})")
-    if uses_repa(cfg):
-        if problem := repa_problem(planner.target, objective):
-            raise ConfigError(problem)
-        if tok.num_poses % tok.num_tokens:
-            raise ConfigError("REPA-Traj groups the planner's 8 waypoint tokens by the tokenizer's K tokens")
+    if uses_repa(cfg) and (problem := repa_problem(planner.target, objective)):
+        raise ConfigError(problem)
     check_condition_grid(cfg)
     version = OmegaConf.select(cfg, "eval.version")
     if version is not None and str(version) not in ("v1", "v2", "both"):
