@@ -260,6 +260,7 @@ def test_the_shipped_configs_pass_the_start_up_checks(tmp_path, overrides):
         ("data.seed=3", "data.seed=3 differs from seed=0: data.seed follows seed"),
         ("data.eval_batch_size=0", "data.eval_batch_size=0: must be >= 1"),
         ("data.num_future_frames=4", "data.num_future_frames=4: must be >= 8"),
+        ("data.num_future_frames=12", None),  # walt: any horizon of at least the 8 planned poses
         ("data.strict=maybe", "data.strict='maybe': expected true or false"),
         ("world.kind=foo", "world.kind='foo': expected one of embedded, navsim"),
         ("world.seed=-1", "world.seed=-1: must be >= 0"),
@@ -274,9 +275,21 @@ def test_the_shipped_configs_pass_the_start_up_checks(tmp_path, overrides):
 def test_bad_values_fail_at_start_up_naming_the_key(tmp_path, override, message):
     from walt.stages.preflight import ConfigError, check
 
+    if message is None:
+        check(_compose(tmp_path, ["scale=tiny", "experiment=walt", override]))
+        return
     with pytest.raises(ConfigError) as err:
         check(_compose(tmp_path, ["scale=tiny", "experiment=walt", override]))
     assert message in str(err.value)
+
+
+@pytest.mark.parametrize("override", ["data.num_future_frames=12", "data.num_history_frames=3"])
+def test_jepa_traj_needs_its_fourteen_poses(tmp_path, override):
+    from walt.stages.preflight import ConfigError, check
+
+    for experiment in ("jepa", "repa"):  # repa's teacher is jepa's tokenizer
+        with pytest.raises(ConfigError, match="JEPA-Traj needs 4 history and 10 future frames"):
+            check(_compose(tmp_path, ["scale=tiny", f"experiment={experiment}", override]))
 
 
 def test_zero_is_none_for_optional_blocks(tmp_path):

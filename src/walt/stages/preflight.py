@@ -228,6 +228,17 @@ def _relation_problems(cfg: DictConfig) -> list[str]:
             value = spec.get(key)
             if value is not None and (problem := _count_problem(f"data.splits.{name}.{key}", value, least)):
                 problems.append(problem)
+    if OmegaConf.select(cfg, "tokenizer.objective", default=None) == "jepa":  # JEPA-Traj's 14 poses, -1.5 ... 5 s
+        frames = (_select(cfg, "data.num_history_frames"), _select(cfg, "data.num_future_frames"))
+        for name in ("train", "val"):
+            spec = _select(cfg, f"data.splits.{name}")
+            future = spec.get("num_future_frames") if spec is not None else None
+            if spec is not None and (frames[0], future if future is not None else frames[1]) != (4, 10):
+                problems.append(
+                    f"JEPA-Traj needs 4 history and 10 future frames (its windows span -1.5 ... 5 s), but the "
+                    f"{name} split has {frames[0]} and {future if future is not None else frames[1]}: keep "
+                    "data.num_history_frames=4 data.num_future_frames=10"
+                )
     grid = OmegaConf.select(cfg, "world_model.grid", default=None) if _external(cfg) else None
     if grid is not None and not (OmegaConf.is_list(grid) and len(grid) == 2 and all(_is_count(v) for v in grid)):
         problems.append(f"world_model.grid={_plain(grid)!r}: expected [h, w], two positive integers")
