@@ -292,6 +292,23 @@ def test_jepa_traj_needs_its_fourteen_poses(tmp_path, override):
             check(_compose(tmp_path, ["scale=tiny", f"experiment={experiment}", override]))
 
 
+def test_an_existing_external_store_must_be_the_named_world_models(tmp_path):
+    import json
+
+    from walt.stages.preflight import ConfigError, check
+
+    store = tmp_path / "store"
+    store.mkdir()
+    (store / "manifest.json").write_text(json.dumps({"world_model": {"name": "eponav2", "config_hash": "c1"}}))
+    external = ["world_model=external", f"world_model.store={store}", "world_model.config_hash=c1"]
+    base = ["data=navsim", "experiment=raw", "planner.model.cond_pool=null", "planner.model.cond_pos=false"]
+    check(_compose(tmp_path, [*base, *external, "world_model.name=eponav2"]))
+    with pytest.raises(
+        ConfigError, match="world_model.name='mine', but the store .* holds the tokens of world model 'eponav2'"
+    ):
+        check(_compose(tmp_path, [*base, *external, "world_model.name=mine"]))
+
+
 def test_zero_is_none_for_optional_blocks(tmp_path):
     from walt.stages.preflight import check
 

@@ -195,6 +195,8 @@ def test_a_damaged_store_is_repaired_from_its_first_damaged_shard(tmp_path):
 
 
 def test_bad_rows_are_refused(tmp_path):
+    with pytest.raises(TokenStoreError, match="a 4 x 4 token grid has 16 cells, but the world model gives 4 tokens"):
+        TokenStoreWriter(tmp_path / "g", name="t", config_hash="h", token_shape=(4, 3), grid=(4, 4), pool="avg2x2")
     with pytest.raises(TokenStoreError, match="shard_rows=0, expected at least 1"):
         TokenStoreWriter(tmp_path / "s", name="t", config_hash="h", token_shape=(4, 3), shard_rows=0)
     w = _writer(tmp_path)

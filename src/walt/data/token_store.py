@@ -101,6 +101,11 @@ class TokenStoreWriter:
         shard_rows: int | None = None,
     ):
         self.root = Path(root)
+        if grid is not None and int(np.prod(grid)) != int(token_shape[0]):
+            raise TokenStoreError(
+                f"{self.root}: a {grid[0]} x {grid[1]} token grid has {int(np.prod(grid))} cells, but the world "
+                f"model gives {token_shape[0]} tokens per scene (world_model.grid)"
+            )
         self.root.mkdir(parents=True, exist_ok=True)
         shape = pool_tokens(np.zeros((1, *token_shape), np.float32), tuple(grid) if grid else None, pool).shape[1:]
         self.token_shape = tuple(int(v) for v in shape)

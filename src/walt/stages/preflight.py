@@ -244,6 +244,7 @@ def _relation_problems(cfg: DictConfig) -> list[str]:
         problems.append(f"world_model.grid={_plain(grid)!r}: expected [h, w], two positive integers")
     if OmegaConf.select(cfg, "callbacks.lr_monitor", default=None) and not OmegaConf.select(cfg, "logger"):
         problems.append("callbacks.lr_monitor needs a logger: with ~logger (no logger) set callbacks=none")
+    problems += _external_store_problems(cfg)
     baselines = OmegaConf.select(cfg, "eval.baselines", default=None)
     if baselines is not None:
         unknown = [b for b in baselines if b not in BASELINES] if OmegaConf.is_list(baselines) else [baselines]
@@ -261,6 +262,28 @@ def _select(cfg: DictConfig, key: str):
         return OmegaConf.select(cfg, key, default=None)
     except OmegaConfBaseException:
         return None
+
+
+def _external_store_problems(cfg: DictConfig) -> list[str]:
+    """An external store that exists must be the world model's this run names."""
+    import json
+    from pathlib import Path
+
+    store = _select(cfg, "world_model.store") if _external(cfg) else None
+    manifest = Path(str(store)) / "manifest.json" if store else None
+    if manifest is None or not manifest.is_file():
+        return []
+    try:
+        recorded = json.loads(manifest.read_text())["world_model"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []  # a damaged manifest: opening the store names it, walt-cache repairs it
+    name = _select(cfg, "world_model.name")
+    if name is not None and recorded.get("name") != name:
+        return [
+            f"world_model.name={name!r}, but the store {store} holds the tokens of world model "
+            f"{recorded.get('name')!r} (config hash {recorded.get('config_hash')!r}): name that one or another store"
+        ]
+    return []
 
 
 def _external(cfg: DictConfig) -> bool:
