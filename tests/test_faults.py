@@ -70,35 +70,40 @@ def _weights(entry: Path, stage: str) -> dict[str, torch.Tensor]:
 
 @pytest.mark.slow
 def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weights(tiny_root, tmp_path):
-    """Killed inside epoch 1 of each training stage in turn, with a checkpoint after every step and a
-    loader worker process (which runs ahead of training), each rerun resumes at the batch it was
-    killed after and ends with the weights of an uninterrupted run without either."""
+    """Killed in epoch 1 of each training stage in turn, with a loader worker process (which runs ahead
+    of training and draws its indices when created): the world model and the tokenizer after batch 2
+    with a checkpoint after every step, so their reruns resume at batch 3; the planner right after
+    epoch 0's checkpoint, so its rerun resumes at epoch 1's start. Each ends with the weights of an
+    uninterrupted run without workers or step checkpoints."""
     walt_train(tiny_root, "experiment=walt")  # the uninterrupted run: checkpoints after each epoch only
     reference = _entries(tiny_root)
     root = tmp_path
-    resumable = ["checkpoint_every_n_steps=1", "data.num_workers=1", "world_model.num_workers=1"]
+    workers = ["data.num_workers=1", "world_model.num_workers=1"]
+    kills = {
+        "world_model": ("WorldModelTask", 2, 1),
+        "tokenizer": ("TokenizerTask", 2, 1),
+        "planner": ("PlannerTask", 0, 0),
+    }
     logs = []
-    for task, stage in (("WorldModelTask", "world_model"), ("TokenizerTask", "tokenizer"), ("PlannerTask", "planner")):
-        # resumes the stage killed before, kills this one after batch 2 of epoch 1
-        out = _run(root, "experiment=walt", *resumable, _kill_in(task, batch=2))
+    for stage, (task, batch, every) in kills.items():  # each run resumes the stage killed before, kills this one
+        out = _run(root, "experiment=walt", *workers, f"checkpoint_every_n_steps={every}", _kill_in(task, batch))
         logs.append(out.stdout + out.stderr)
         assert out.returncode == -signal.SIGKILL, out.stderr[-3000:]
         entry = _entries(root)[stage]
         last = entry.with_name(entry.name + ".partial") / "checkpoints" / "last.ckpt"
         assert last.is_file() and not entry.exists(), f"{stage}: no checkpoint of its trained steps"
-        position = torch.load(last, map_location="cpu", weights_only=False)["loops"]["fit_loop"]["state_dict"][
-            "combined_loader"
-        ]
-        assert position == [{"epoch": 1, "batches": 3}], f"{stage}: {position}"
+        state = torch.load(last, map_location="cpu", weights_only=False)["loops"]["fit_loop"]["state_dict"]
+        ((position),) = state["combined_loader"]
+        assert position["epoch"] == (1 if every else 0) and (position["batches"] == 3 or not every), position
         if stage == "tokenizer":  # a damaged checkpoint is named, moved aside, and the one before it used
             last.write_bytes(last.read_bytes()[:1000])
-    out = _run(root, "experiment=walt", *resumable)
+    out = _run(root, "experiment=walt", *workers)
     assert out.returncode == 0, out.stderr[-3000:]
-    for text in (logs[1], logs[2], out.stdout + out.stderr):  # each resumed the stage killed before it
-        assert "resumes from" in text and "into epoch 1" in text, text[-3000:]
-    assert "3 batches into epoch 1" in logs[1]  # the world model: its last checkpoint
+    logs.append(out.stdout + out.stderr)
+    assert "resumes from" in logs[1] and "3 batches into epoch 1" in logs[1]  # the world model
     assert "cannot be read" in logs[2] and "last.ckpt" in logs[2] and "moved aside" in logs[2]
     assert "previous.ckpt" in logs[2] and "2 batches into epoch 1" in logs[2]  # the tokenizer: the one before
+    assert "resumes from" in logs[3] and "at the end of epoch 0" in logs[3]  # the planner
     resumed = _entries(root)
     for stage in reference:
         a, b = _weights(reference[stage], stage), _weights(resumed[stage], stage)

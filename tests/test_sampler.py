@@ -67,28 +67,25 @@ def test_a_resumed_sampler_continues_with_the_batches_an_uninterrupted_one_has_l
 def test_a_resumable_loader_saves_the_trained_batches_not_the_loaded_ones():
     from walt.data.sampler import ResumableLoader
 
+    def loader(progress):
+        sampler = GlobalPermutationSampler(range(50), 5, seed=1)
+        return ResumableLoader(range(50), batch_size=5, sampler=sampler, drop_last=True, progress=progress)
+
     trained = [0]
-    loader = ResumableLoader(
-        range(50),
-        batch_size=5,
-        sampler=GlobalPermutationSampler(range(50), 5, seed=1),
-        drop_last=True,
-        trained_batches=lambda: trained[0],
-    )
-    loader.sampler.set_epoch(2)
-    batches = iter(loader)
-    first = [next(batches).tolist() for _ in range(4)]  # loaded 4, of which 3 were trained
+    first = loader(lambda: (2, trained[0]))
+    batches = iter(first)  # the fit loop's epoch 2: the sampler is set to it as the iteration starts
+    loaded = [next(batches).tolist() for _ in range(4)]  # loaded 4, of which 3 were trained
+    assert loaded[0] == GlobalPermutationSampler(range(50), 5, seed=1).global_batches(2)[0, 0].tolist()
     trained[0] = 3
-    state = loader.state_dict()
+    state = first.state_dict()
     assert state == {"epoch": 2, "batches": 3}
-    again = ResumableLoader(
-        range(50),
-        batch_size=5,
-        sampler=GlobalPermutationSampler(range(50), 5, seed=1),
-        drop_last=True,
-        trained_batches=lambda: 0,
-    )
+    again = loader(lambda: (2, 0))
     again.load_state_dict(state)
-    assert next(iter(again)).tolist() == first[3]
-    with pytest.raises(TypeError, match="GlobalPermutationSampler"):
-        ResumableLoader(range(10), batch_size=2, trained_batches=lambda: 0)
+    assert next(iter(again)).tolist() == loaded[3]
+    # resumed from the end of epoch 2, the loops say epoch 3 and Lightning loads no loader state: the
+    # iteration still starts with epoch 3's order, not the new sampler's epoch 0
+    after = loader(lambda: (3, 0))
+    assert next(iter(after)).tolist() == GlobalPermutationSampler(range(50), 5, seed=1).global_batches(3)[0, 0].tolist()
+    plain = ResumableLoader(range(10), batch_size=2, progress=lambda: (0, 1))  # another sampler: no position
+    assert plain.state_dict() == {} and len(list(plain)) == 5
+    plain.load_state_dict({})

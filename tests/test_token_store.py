@@ -187,11 +187,32 @@ def test_a_damaged_store_is_repaired_from_its_first_damaged_shard(tmp_path):
     assert repair_store(store) == 35
     TokenStoreWriter.reopen(store).close(["all"])
     assert TokenStore(store, "h1").manifest == a.manifest
-    (store / "progress.json").write_text("[")  # nothing to trust: cleared, other files left alone
-    (store / "README").write_text("mine")
-    assert repair_store(store) == 0 and sorted(p.name for p in store.iterdir()) == ["README"]
-    clear_store(whole)
-    assert not list(whole.iterdir())
+    (store / "progress.json").write_text("[")  # nothing says which rows are intact: named, nothing deleted
+    files = sorted(p.name for p in store.iterdir())
+    with pytest.raises(TokenStoreDamaged, match="cannot be repaired, progress.json is missing or unreadable"):
+        repair_store(store)
+    assert sorted(p.name for p in store.iterdir()) == files
+    (whole / "README").write_text("mine")
+    clear_store(whole)  # what tokens.rebuild does: every file a writer writes, and only those
+    assert [p.name for p in whole.iterdir()] == ["README"]
+
+
+def test_a_writer_resuming_over_a_damaged_shard_keeps_the_rows_before_it(tmp_path, caplog):
+    tokens, values = _rows(35)
+    w = _writer(tmp_path)
+    w.append(tokens[:30], values[:30])  # three shards written, then the process dies
+    del w
+    shard = tmp_path / "tokens-00001.npy"
+    shard.write_bytes(shard.read_bytes()[:-8])
+    w = _writer(tmp_path)
+    assert w.rows_done == 10 and "the 10 rows before it are kept" in caplog.text
+    w.append(tokens[10:], values[10:])
+    w.close(["all"])
+    whole = tmp_path / "whole"
+    write_token_store(
+        whole, [(tokens, values)], ["all"], name="test", config_hash="h1", token_shape=(4, 3), shard_rows=10
+    )
+    assert TokenStore(tmp_path, "h1").manifest == TokenStore(whole, "h1").manifest
 
 
 def test_bad_rows_are_refused(tmp_path):

@@ -170,7 +170,7 @@ class WaltDataModule(L.LightningDataModule):
 
     def _loader(self, split: str, batch_size: int, sampler=None) -> DataLoader:
         world, rank = self._world()
-        resumable = {} if sampler is None else {"trained_batches": fit_progress(self)}
+        resumable = {} if sampler is None else {"progress": fit_progress(self)}
         return (DataLoader if sampler is None else ResumableLoader)(
             self.dataset(split),
             batch_size=batch_size,

@@ -6,11 +6,11 @@ Every rank draws the same keyed permutation of the whole train set; global batch
 resumed run gets the same permutation back from ``(seed, epoch)``. The last incomplete global
 batch is dropped.
 
-``ResumableLoader`` makes the position inside an epoch part of every Lightning checkpoint: a run
-resumed from a checkpoint taken after batch ``k`` of epoch ``e`` starts at batch ``k`` of that
-epoch's permutation. Every other draw of training is keyed by (seed, epoch, step, scene), never
-taken from a global random stream, so the position is all a resumed run needs to train on exactly
-the batches of an uninterrupted one.
+``ResumableLoader`` keeps a resumed run on the batches of an uninterrupted one: every
+iteration starts at the fit loop's epoch, and the position inside an epoch is part of every
+Lightning checkpoint, so a run resumed from a checkpoint taken after batch ``k`` of epoch ``e``
+starts at batch ``k`` of that epoch's permutation. Every other draw of training is keyed by (seed,
+epoch, step, scene), never taken from a global random stream.
 """
 
 from __future__ import annotations
@@ -85,34 +85,56 @@ class GlobalPermutationSampler(DistributedSampler):
 
 
 class ResumableLoader(DataLoader):
-    """The training ``DataLoader`` of a ``GlobalPermutationSampler``, with the position Lightning saves
-    in every checkpoint and restores before it iterates (its loaders' ``state_dict`` /
-    ``load_state_dict``).
+    """The training ``DataLoader`` of a ``GlobalPermutationSampler`` that a resumed run continues exactly.
 
-    ``trained_batches`` returns how many batches of the current epoch have been trained (the fit
-    loop's ``batch_progress.current.processed``): batches the loader has already produced are not
-    all trained, as loader workers run ahead of training.
+    ``progress`` returns the fit loop's position, ``(epoch, batches of it trained)`` (its
+    ``epoch_progress.current.processed`` and ``batch_progress.current.processed``; ``None`` without a
+    trainer). Batches the loader has produced are not all trained: loader workers run ahead.
+
+    - ``state_dict`` (saved in every checkpoint) is the epoch and the batches of it trained;
+      Lightning calls ``load_state_dict`` before it iterates when it restarts inside an epoch, and
+      the sampler starts at the next batch.
+    - Each iteration first sets the sampler to the fit loop's epoch. Resumed from an end-of-epoch
+      checkpoint, Lightning restores its loops without restarting the loader, and a multi-process
+      loader draws its indices when its iterator is created, before Lightning's ``set_epoch``: the
+      first resumed epoch would otherwise have epoch 0's order.
+
+    With another sampler (Lightning substitutes one for ``overfit_batches``) it is a plain loader.
     """
 
-    def __init__(self, *args, trained_batches: Callable[[], int], **kwargs):
+    def __init__(self, *args, progress: Callable[[], tuple[int, int] | None], **kwargs):
         super().__init__(*args, **kwargs)
-        if not isinstance(self.sampler, GlobalPermutationSampler):
-            raise TypeError(f"ResumableLoader needs a GlobalPermutationSampler, got {type(self.sampler).__name__}")
-        self.trained_batches = trained_batches
+        self.progress = progress
+
+    def _sampler(self) -> GlobalPermutationSampler | None:
+        return self.sampler if isinstance(self.sampler, GlobalPermutationSampler) else None
+
+    def __iter__(self):
+        sampler, position = self._sampler(), self.progress()
+        if sampler is not None and sampler._resume is None and position is not None:
+            sampler.set_epoch(position[0])
+        return super().__iter__()
 
     def state_dict(self) -> dict[str, int]:
-        return {"epoch": int(self.sampler.epoch), "batches": int(self.trained_batches())}
+        sampler, position = self._sampler(), self.progress()
+        if sampler is None or position is None:
+            return {}
+        return {"epoch": int(sampler.epoch), "batches": int(position[1])}
 
     def load_state_dict(self, state: dict[str, int]) -> None:
-        self.sampler.resume(state["epoch"], state["batches"])
+        if state and (sampler := self._sampler()) is not None:
+            sampler.resume(state["epoch"], state["batches"])
 
 
-def fit_progress(module) -> Callable[[], int]:
-    """``trained_batches`` for the loader of a data module attached to a trainer: the batches of the
-    current epoch its fit loop has trained (0 before a trainer is attached)."""
+def fit_progress(module) -> Callable[[], tuple[int, int] | None]:
+    """``progress`` for the loader of a data module: its trainer's fit-loop position, ``(epoch, batches
+    of it trained)``, or ``None`` before a trainer is attached."""
 
-    def trained() -> int:
+    def position() -> tuple[int, int] | None:
         trainer = getattr(module, "trainer", None)
-        return int(trainer.fit_loop.epoch_loop.batch_progress.current.processed) if trainer is not None else 0
+        if trainer is None:
+            return None
+        loop = trainer.fit_loop
+        return int(loop.epoch_progress.current.processed), int(loop.epoch_loop.batch_progress.current.processed)
 
-    return trained
+    return position

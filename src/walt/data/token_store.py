@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -51,8 +52,8 @@ class TokenStoreDamaged(TokenStoreError):
 
 
 REPAIR = (
-    "run walt-cache with this run's options to repair it (it re-encodes from the first damaged shard; "
-    "walt-cache --force re-encodes everything)"
+    "run walt-cache with this run's options to repair it (with world_model.encoder for a store of your own "
+    "world model): it re-encodes from the first damaged shard; walt-cache --force re-encodes everything"
 )
 
 
@@ -131,9 +132,17 @@ class TokenStoreWriter:
             self.shards, self.split_rows = state["shards"], state["split_rows"]
         else:
             self.shards, self.split_rows = [], {}
-        for shard in self.shards:  # a shard is only trusted if it is still intact
-            if sha256_file(self.root / shard["file"]) != shard["sha256"]:
-                raise TokenStoreError(f"{self.root / shard['file']}: checksum mismatch in an interrupted store")
+        intact = [s for s in self.shards if _intact(self.root, s)]  # a shard is only trusted if it still is
+        if len(intact) < len(self.shards):
+            kept = repair_store(self.root)
+            logging.getLogger(__name__).warning(
+                "%s: a shard of the store under construction is damaged; the %d rows before it are kept, the rest "
+                "is written again",
+                self.root,
+                kept,
+            )
+            state = json.loads(progress.read_text())
+            self.shards, self.split_rows = state["shards"], state["split_rows"]
         self.rows_done = self.shards[-1]["rows"][1] if self.shards else 0
         self._buf_tokens: list[str] = []
         self._buf: list[np.ndarray] = []
@@ -260,22 +269,32 @@ def clear_store(root: str | Path) -> None:
         file.unlink(missing_ok=True)
 
 
+def _intact(root: Path, shard: dict) -> bool:
+    file = root / shard["file"]
+    try:
+        return sha256_file(file) == shard["sha256"]
+    except OSError:
+        return False
+
+
 def repair_store(root: str | Path) -> int:
     """Turn a damaged store back into one under construction: keep the shards ``progress.json`` records
     up to the first whose file is missing or differs from its sha256, delete the others, the manifest
     and the remembered checks; a writer reopened on it then resumes after the kept rows (their count
-    is returned). A store without a readable ``progress.json`` is cleared (``clear_store``)."""
+    is returned). Without a readable ``progress.json`` nothing says which rows are intact: that is a
+    ``TokenStoreDamaged`` and nothing is deleted (``clear_store`` or ``tokens.rebuild`` starts over)."""
     root = Path(root)
     try:
         state = json.loads((root / PROGRESS).read_text())
         shards = list(state["shards"])
-    except (OSError, ValueError, KeyError, TypeError):
-        clear_store(root)
-        return 0
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise TokenStoreDamaged(
+            f"{root}: cannot be repaired, {PROGRESS} is missing or unreadable ({type(e).__name__}), so which rows "
+            "are intact is unknown: walt-cache --force encodes every scene again"
+        ) from None
     kept, rows = [], 0
     for shard in shards:
-        file = root / shard["file"]
-        if not file.is_file() or shard["rows"][0] != rows or sha256_file(file) != shard["sha256"]:
+        if shard["rows"][0] != rows or not _intact(root, shard):
             break
         kept.append(shard)
         rows = shard["rows"][1]

@@ -129,14 +129,19 @@ def fit_in_entry(
 
 
 def _position(checkpoint: Path) -> str:
-    """Where a checkpoint stands: its epoch, and the batches of that epoch it has trained."""
+    """Where a checkpoint stands: its step, and the end of an epoch or the batches of one it has trained."""
     import torch
 
     state = torch.load(checkpoint, map_location="cpu", weights_only=False, mmap=True)
-    fit_loop = state.get("loops", {}).get("fit_loop", {}).get("state_dict", {})
-    loader = (fit_loop.get("combined_loader") or [{}])[0]
-    where = f"epoch {state.get('epoch')}, step {state.get('global_step')}"
-    return where + (f", {loader['batches']} batches into epoch {loader['epoch']}" if "batches" in loader else "")
+    loops = state.get("loops", {}).get("fit_loop", {})
+    loader = (loops.get("state_dict", {}).get("combined_loader") or [{}])[0]
+    done = loops.get("epoch_progress", {}).get("current", {}).get("processed")
+    where = f"step {state.get('global_step')}"
+    if "batches" not in loader:
+        return f"epoch {state.get('epoch')}, {where}"
+    if done is not None and done > loader["epoch"]:  # saved after the epoch was processed
+        return f"{where}, at the end of epoch {loader['epoch']}"
+    return f"{where}, {loader['batches']} batches into epoch {loader['epoch']}"
 
 
 def non_finite(values: Any, prefix: str = "") -> list[str]:

@@ -33,7 +33,7 @@ MANIFEST = "stage.json"
 # The files a stage entry may hold, named once: every reader goes through StageEntry's accessors.
 METRICS = "metrics.json"  # what the stage measured (every stage that trains or scores)
 CHECKPOINTS = "checkpoints"  # Lightning checkpoints of a training stage
-LAST_CHECKPOINT = "last"  # <CHECKPOINTS>/last.ckpt: the final epoch (resumed from)
+LAST_CHECKPOINT = "last"  # <CHECKPOINTS>/last.ckpt: the last epoch end or step saved (resumed from)
 BEST_CHECKPOINT = "best"  # <CHECKPOINTS>/best.ckpt: the selected epoch, where a stage selects
 PREDICTIONS = "predictions"  # <PREDICTIONS>/<split>.pkl: {scene token: (8, 3) poses}
 EXPORTS = {"tokenizer": "tokenizer.pt", "world_model": "encoder.pt"}  # the frozen module a stage exports
@@ -142,9 +142,10 @@ class StageEntry:
             os.replace(self.partial_path, self.path)
         return self
 
-    def reopen(self) -> Path:
+    def reopen(self, prepare: Callable[[Path], object] | None = None) -> Path:
         """Put a complete entry back under construction (``<hash>.partial/``, without its manifest), so
-        that the next ``ensure`` resumes building it from what it holds; returns that folder."""
+        that the next ``ensure`` resumes building it from what it holds, and run ``prepare(partial)`` on
+        what is there (a repair), both under the entry's lock; returns that folder."""
         with self._locked():
             if self.is_complete():
                 if self.partial_path.exists():
@@ -152,28 +153,34 @@ class StageEntry:
                 os.replace(self.path, self.partial_path)
                 (self.partial_path / MANIFEST).unlink()
                 log.info("%s is rebuilt from %s", self.path, self.partial_path)
+            if prepare is not None and self.partial_path.is_dir():
+                prepare(self.partial_path)
         return self.partial_path
 
-    @contextlib.contextmanager
-    def _locked(self) -> Iterator[None]:
-        """Hold the entry's exclusive lock (``<hash>.lock``, which records its holder); while another
-        process holds it, say who and since when, then wait."""
-        with open(self._lock_path, "a+") as lock:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                lock.seek(0)
-                log.warning("%s is being built by %s: waiting for it", self.path, describe_holder(lock.read()))
-                fcntl.flock(lock, fcntl.LOCK_EX)
+    def _locked(self) -> contextlib.AbstractContextManager[None]:
+        return hold_lock(self._lock_path, self.path)
+
+
+@contextlib.contextmanager
+def hold_lock(lock_path: Path, subject: Path) -> Iterator[None]:
+    """Hold the exclusive lock ``lock_path`` (which records its holder) while ``subject`` is built or
+    changed; while another process holds it, say who and since when, then wait."""
+    with open(lock_path, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
             lock.seek(0)
-            lock.truncate()
-            holder = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-            lock.write(json.dumps(holder | {"command": " ".join(sys.argv)}))
-            lock.flush()
-            try:
-                yield
-            finally:
-                fcntl.flock(lock, fcntl.LOCK_UN)
+            log.warning("%s is being built by %s: waiting for it", subject, describe_holder(lock.read()))
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        lock.seek(0)
+        lock.truncate()
+        holder = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        lock.write(json.dumps(holder | {"command": " ".join(sys.argv)}))
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def describe_holder(record: str) -> str:

@@ -13,12 +13,13 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from walt.stages.registry import StageContext, register_stage
-from walt.stages.store import StageEntry, StageStore
+from walt.stages.store import StageEntry, StageStore, hold_lock, secondary_rank
 from walt.stages.world_model import ensure_bev, world_model_entry
 from walt.utils.config import ConfigError, plain
 
 log = logging.getLogger(__name__)
 SPLITS = ("train", "val", "test")
+LOCK = ".walt-cache.lock"  # in an external store: held while walt-cache writes it
 
 
 def tokens_entry(store_root: str, cfg: DictConfig) -> StageEntry:
@@ -148,6 +149,21 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
     """Encode every scene of every configured split, in index order, with ``world_model.encoder`` into
     the store ``world_model.store``: only the scenes it does not hold yet (an interrupted run resumes,
     a new split extends the store), then the store is verified and every split checked against it."""
+    w = cfg.world_model
+    if not w.get("config_hash"):
+        raise ConfigError(
+            "world_model.config_hash is not set: name the checkpoint the tokens come from (any string, "
+            "e.g. world_model.config_hash=mymodel-ckpt-3); every run then checks the store carries it"
+        )
+    root = Path(str(w.store))
+    if secondary_rank():  # a DDP rank started by its launcher: rank 0 encodes, the others only read
+        return {"path": str(root), "world_model": str(w.config_hash)}
+    root.mkdir(parents=True, exist_ok=True)
+    with hold_lock(root / LOCK, root):  # one writer at a time: encoding, extending, repairing
+        return _encode_external_locked(cfg, root)
+
+
+def _encode_external_locked(cfg: DictConfig, root: Path) -> dict[str, Any]:
     from hydra.utils import instantiate
 
     from walt.data.dataset import token_rows
@@ -155,6 +171,7 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
         MANIFEST,
         TokenStore,
         TokenStoreDamaged,
+        TokenStoreError,
         TokenStoreWriter,
         clear_store,
         repair_store,
@@ -163,18 +180,19 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
     from walt.world_model.external import as_token_array, encoder_inputs, load_encoder
 
     w, t = cfg.world_model, cfg.tokens
-    if not w.get("config_hash"):
-        raise ConfigError(
-            "world_model.config_hash is not set: name the checkpoint the tokens come from (any string, "
-            "e.g. world_model.config_hash=mymodel-ckpt-3); every run then checks the store carries it"
+    recorded = _recorded(root)
+    if recorded.get("config_hash", w.config_hash) != w.config_hash:  # another world model's: never replaced
+        raise TokenStoreError(
+            f"{root / MANIFEST}: tokens of world model {recorded.get('name')} with config hash "
+            f"{recorded['config_hash']}, not {w.config_hash}: give another world_model.store"
         )
-    root = Path(str(w.store))
-    old_splits = _recorded_splits(root)
+    old_splits = recorded.get("splits", [])
     if bool(t.get("rebuild")):
         clear_store(root)
+        old_splits = []
         log.warning("%s: tokens.rebuild (walt-cache --force): every scene is encoded again", root)
     elif (root / MANIFEST).is_file():
-        try:  # a store of another world model is an error, not extended
+        try:
             TokenStore(root, str(w.config_hash))
         except TokenStoreDamaged as e:
             kept = repair_store(root)
@@ -239,29 +257,40 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
     }
 
 
-def _reopen_if_damaged(entry: StageEntry, world_model_hash: str, rebuild: bool) -> None:
-    """A complete token entry that fails its checks on opening (or every one, with ``rebuild``) goes
-    back under construction: repaired, its intact shards kept (cleared, with ``rebuild``), so the
-    encoding that follows resumes after them."""
+def _repair_or_rebuild(entry: StageEntry, world_model_hash: str, rebuild: bool) -> None:
+    """With ``rebuild``, clear the entry's store (complete or under construction); otherwise a complete
+    entry that fails its checks on opening goes back under construction, repaired: its intact shards
+    are kept, so the encoding that follows resumes after them. Both under the entry's lock. (A store
+    under construction with a damaged shard is repaired by its writer.)"""
     from walt.data.token_store import TokenStore, TokenStoreDamaged, clear_store, repair_store
 
     if rebuild:
         log.warning("%s: tokens.rebuild (walt-cache --force): every scene is encoded again", entry.path)
-        clear_store(entry.reopen())
+        entry.reopen(clear_store)
+        return
+    if not entry.is_complete():
         return
     try:
         TokenStore(entry.path, world_model_hash)
+        return
     except TokenStoreDamaged as e:
-        kept = repair_store(entry.reopen())
-        log.warning("%s; repairing it: the %d rows before the damage are kept, the rest encoded again", e, kept)
+        damage = str(e)
+
+    def repair(work: Path) -> None:
+        kept = repair_store(work)
+        log.warning("%s; repairing it: the %d rows before the damage are kept, the rest encoded again", damage, kept)
+
+    entry.reopen(repair)
 
 
-def _recorded_splits(root: Path) -> list[str]:
-    """The splits a store's manifest lists (kept when the store is extended or repaired), if readable."""
+def _recorded(root: Path) -> dict[str, Any]:
+    """What a store's manifest records of its world model and splits (``{}`` where it is missing or
+    unreadable): the splits are kept when the store is extended or repaired."""
     try:
-        return list(json.loads((root / "manifest.json").read_text())["splits"])
+        m = json.loads((root / "manifest.json").read_text())
+        return {**m["world_model"], "splits": list(m["splits"])}
     except (OSError, ValueError, KeyError, TypeError):
-        return []
+        return {}
 
 
 def _applies(cfg: DictConfig) -> bool:
@@ -293,8 +322,8 @@ def run_tokens(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     if not wm.is_complete():
         raise FileNotFoundError(f"world model {wm.hash} is not trained yet: run walt-train stage=world_model first")
     entry = tokens_entry(cfg.paths.store, cfg)
-    if entry.is_complete():
-        _reopen_if_damaged(entry, wm.hash, bool(cfg.tokens.get("rebuild")))
+    if not secondary_rank():  # a DDP rank started by its launcher never changes the store
+        _repair_or_rebuild(entry, wm.hash, bool(cfg.tokens.get("rebuild")))
     if not entry.is_complete():
         encoder = load_encoder(wm.export)
         entry.ensure(lambda work: encode_splits(encoder, bev_dir, work, cfg, str(cfg.world_model.name), wm.hash))

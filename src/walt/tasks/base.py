@@ -38,6 +38,14 @@ def total_steps(trainer) -> int:
     would load the train loader before a resumed run's loop state is restored, and that loader would
     then never get its checkpointed position (``walt.data.sampler.ResumableLoader``)."""
     batches = getattr(trainer.datamodule, "train_batches", None)
-    if batches is None or trainer.max_steps != -1 or trainer.limit_train_batches != 1.0:
+    plain = trainer.max_steps == -1 and trainer.limit_train_batches == 1.0 and trainer.accumulate_grad_batches == 1
+    if batches is None or not plain:
+        if not plain:
+            import logging
+
+            logging.getLogger(__name__).warning(
+                "trainer.max_steps, limit_train_batches or accumulate_grad_batches is set: the schedule's length "
+                "is Lightning's estimate, and a run resumed inside an epoch restarts that epoch's batches"
+            )
         return trainer.estimated_stepping_batches
-    return int(batches()) * int(trainer.max_epochs) // int(trainer.accumulate_grad_batches)
+    return int(batches()) * int(trainer.max_epochs)

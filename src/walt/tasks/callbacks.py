@@ -47,7 +47,8 @@ class ResumeCheckpoint(Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         # not after an epoch's last batch: its validation and the end-of-epoch checkpoint follow
         due = self.every_n_steps and trainer.global_step % self.every_n_steps == 0
-        if due and batch_idx + 1 < trainer.num_training_batches:
+        stepped = (batch_idx + 1) % trainer.accumulate_grad_batches == 0  # not inside an accumulation
+        if due and stepped and batch_idx + 1 < trainer.num_training_batches:
             self._save(trainer)
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:

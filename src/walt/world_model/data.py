@@ -77,7 +77,7 @@ class BevDataModule(L.LightningDataModule):
             drop_last=True,
             num_workers=self.num_workers,
             collate_fn=_collate,
-            trained_batches=fit_progress(self),
+            progress=fit_progress(self),
         )
 
     def val_dataloader(self) -> DataLoader:
