@@ -181,7 +181,7 @@ def _encode_external_locked(cfg: DictConfig, root: Path) -> dict[str, Any]:
 
     w, t = cfg.world_model, cfg.tokens
     recorded = _recorded(root)
-    if recorded.get("config_hash", w.config_hash) != w.config_hash:  # another world model's: never replaced
+    if str(recorded.get("config_hash", w.config_hash)) != str(w.config_hash):  # another model's: never replaced
         raise TokenStoreError(
             f"{root / MANIFEST}: tokens of world model {recorded.get('name')} with config hash "
             f"{recorded['config_hash']}, not {w.config_hash}: give another world_model.store"
