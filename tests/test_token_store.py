@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from walt.data.token_store import TokenStore, TokenStoreError, TokenStoreWriter, pool_tokens, write_token_store
+from walt.data.token_store import TokenStore, TokenStoreError, pool_tokens
+from walt.data.token_store_writer import TokenStoreWriter, write_token_store
 from walt.world_model.external import import_navsim_cache, read_feature_file
 
 EXE = Path(sys.executable).parent
@@ -159,7 +160,8 @@ def test_a_store_is_checked_when_opened_not_only_by_verify(tmp_path):
 
 
 def test_a_damaged_store_is_repaired_from_its_first_damaged_shard(tmp_path):
-    from walt.data.token_store import TokenStoreDamaged, clear_store, repair_store
+    from walt.data.token_store import TokenStoreDamaged
+    from walt.data.token_store_writer import clear_store, repair_store
 
     tokens, values = _rows(35)
     whole, store = tmp_path / "whole", tmp_path / "store"

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from walt.data.token_store import TokenStore, write_token_store
+from walt.data.token_store import TokenStore
+from walt.data.token_store_writer import write_token_store
 from walt.utils.machine import describe
 
 

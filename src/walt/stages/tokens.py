@@ -106,7 +106,7 @@ def encode_splits(
     encoder: torch.nn.Module, bev_dir: Path, out: Path, cfg: DictConfig, name: str, config_hash: str
 ) -> None:
     """Encode every split's rasters in scene-index order; resumes after the last complete shard."""
-    from walt.data.token_store import TokenStoreWriter
+    from walt.data.token_store_writer import TokenStoreWriter
     from walt.world_model.bev_cache import BevArrays
 
     t = cfg.tokens
@@ -167,16 +167,8 @@ def _encode_external_locked(cfg: DictConfig, root: Path) -> dict[str, Any]:
     from hydra.utils import instantiate
 
     from walt.data.dataset import token_rows
-    from walt.data.token_store import (
-        MANIFEST,
-        TokenStore,
-        TokenStoreDamaged,
-        TokenStoreError,
-        TokenStoreWriter,
-        clear_store,
-        repair_store,
-        stored_tokens,
-    )
+    from walt.data.token_store import MANIFEST, TokenStore, TokenStoreDamaged, TokenStoreError
+    from walt.data.token_store_writer import TokenStoreWriter, clear_store, repair_store, stored_tokens
     from walt.world_model.external import as_token_array, encoder_inputs, load_encoder
 
     w, t = cfg.world_model, cfg.tokens
@@ -262,7 +254,8 @@ def _repair_or_rebuild(entry: StageEntry, world_model_hash: str, rebuild: bool) 
     entry that fails its checks on opening goes back under construction, repaired: its intact shards
     are kept, so the encoding that follows resumes after them. Both under the entry's lock. (A store
     under construction with a damaged shard is repaired by its writer.)"""
-    from walt.data.token_store import TokenStore, TokenStoreDamaged, clear_store, repair_store
+    from walt.data.token_store import TokenStore, TokenStoreDamaged
+    from walt.data.token_store_writer import clear_store, repair_store
 
     if rebuild:
         log.warning("%s: tokens.rebuild (walt-cache --force): every scene is encoded again", entry.path)

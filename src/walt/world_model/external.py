@@ -32,7 +32,8 @@ import torch
 from tqdm.auto import tqdm
 
 from walt.data.navsim.pickle_io import RestrictedUnpickler, UnsafePickleError, plain_arrays
-from walt.data.token_store import TokenStoreError, TokenStoreWriter, write_token_store
+from walt.data.token_store import TokenStoreError
+from walt.data.token_store_writer import TokenStoreWriter, write_token_store
 
 __all__ = [
     "ENCODER_INPUTS",
