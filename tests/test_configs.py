@@ -115,7 +115,7 @@ def test_every_experiment_builds_its_tasks_at_tiny_scale(tmp_path, experiment):
     stage1, stage2 = TERMS[experiment]
     tok_cfg = None
     if stage1 is not None:
-        task = build_task(cfg, teacher_channels=16)
+        task = build_task(cfg, (64, 16))
         terms, _ = task.objective(task.tokenizer, batch, epoch=0, step=0)
         assert set(terms.losses) == stage1 and torch.isfinite(terms.total)
         t = cfg.tokenizer

@@ -53,7 +53,7 @@ def test_stage_1_losses_in_bf16_agree_with_fp32(tmp_path, experiment):
     from walt.stages.tokenizer import build_task
 
     torch.manual_seed(0)
-    task = build_task(_cfg(tmp_path, f"experiment={experiment}"), teacher_channels=32)
+    task = build_task(_cfg(tmp_path, f"experiment={experiment}"), (64, 32))
     batch = _batch()
     task.tokenizer.set_normalization(batch["trajectory"])
     _agree(*_both(lambda: task.objective(task.tokenizer, batch, 0, 0)[0].total))
@@ -113,7 +113,7 @@ def test_compiling_keeps_the_networks_checkpoint_keys_and_the_stage_key(tmp_path
     cfg = _cfg(tmp_path, "experiment=walt")
     for task, network in (
         (build_planner(cfg, 32, (8, 8), arguments(cfg.tokenizer.model)), "net"),
-        (build_task(cfg, teacher_channels=32), "tokenizer"),
+        (build_task(cfg, (64, 32)), "tokenizer"),
     ):
         assert task.networks == (network,)
         keys = list(task.state_dict())

@@ -12,11 +12,18 @@ model:                      # the network: walt.models.tokenizer.TokenizerConfig
   heads: 4
   p_sem: 0.5                # probability of masking the whole z_sem before decoding (paper)
 lambda_rec: 1.0
+rec_loss: paper             # L_rec = E ||A_hat - A||_1 per trajectory, metres and radians (paper) | normalized:
+                            # the mean error of per-waypoint standardised coordinates (walt.models.objectives)
+lambda_kinematics: 0.0      # ours, beyond the paper (0: off): + the l1 error of the reconstruction's velocities,
+                            # accelerations and yaw rates, what NAVSIM's extended comfort reacts to
 lambda_align: 0.0           # 0.1 for walt (paper)
 align:
   hidden: 256               # projector g: z_sem -> d_w
   init_temperature: 0.07    # alpha = exp(s), s from ln(1/0.07) (CLIP)
   max_scale: 100.0          # s clamped to [0, ln 100] after each step (CLIP)
+  scale_reach: 0.5          # s's own learning rate lets it reach ln 100 within half the schedule (ours: at
+                            # the tokenizer's lr, alpha moved 14.3 -> 19.5 in 2,790 steps); null: the shared lr
+  centre_teacher: false     # ours, beyond the paper: teacher tokens minus their per-position train mean
 jepa:
   lambda_pred: 1.0          # (LeWM)
   lambda_sigreg: 5.0e-4     # (paper)
@@ -37,3 +44,5 @@ compile: false              # torch.compile the network: not worth it on 2 CPU c
 train:                      # the only place for Stage 1's epochs and batch size
   epochs: 30
   batch_size: 128           # global
+  group_size: 4             # batches of groups of up to 4 consecutive scenes of a log: same-clip negatives, as
+                            # the paper's flattened batch x frames (its clip length is not given; 4 is ours)

@@ -65,7 +65,7 @@ def time_experiment(experiment: str, overrides: list[str], steps: int, warmup: i
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         cfg = compose("train", overrides=[f"experiment={experiment}", *overrides])
     batch = int(cfg.tokenizer.train.batch_size)
-    task = build_task(cfg, TEACHER[1])
+    task = build_task(cfg, TEACHER)
     timer = StepTimer()
     trainer = L.Trainer(
         accelerator="cpu",

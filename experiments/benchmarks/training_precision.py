@@ -80,7 +80,7 @@ def tokenizer_case(scale: str, device: str):
 
     cfg = _cfg("walt", scale)
     d_w, grid = int(cfg.world_model.model.d_model), (int(cfg.world_model.model.grid),) * 2
-    task = build_task(cfg, teacher_channels=d_w).to(device)
+    task = build_task(cfg, (grid[0] * grid[1], d_w)).to(device)
     n = int(cfg.tokenizer.train.batch_size)
     batch = _scene_batch(cfg, n, device, d_w, grid)
     task.tokenizer.set_normalization(batch["trajectory"])

@@ -15,6 +15,8 @@ BASELINE = "raw"  # what every paired difference is taken against
 CONTROL = "blind"  # raw conditioned on another scene's tokens
 OBJECTIVES = ("ae", "walt", "jepa")  # Stage 1 objectives (tokenizer.objective); raw and blind have none
 TARGETS = ("raw", "latent")  # what the Stage 2 planner generates (planner.target)
+REC_LOSSES = ("paper", "normalized")  # readings of Stage 1's L_rec (tokenizer.rec_loss; walt.models.objectives)
+PLAN_NOISE = ("scene", "log")  # how a plan's starting noise is keyed (plan.noise; walt.models.flow)
 
 
 def repa_problem(target: str | None, objective: str | None) -> str | None:
@@ -27,4 +29,4 @@ def repa_problem(target: str | None, objective: str | None) -> str | None:
     )
 
 
-__all__ = ["BASELINE", "CONTROL", "EXPERIMENTS", "OBJECTIVES", "TARGETS", "repa_problem"]
+__all__ = ["BASELINE", "CONTROL", "EXPERIMENTS", "OBJECTIVES", "PLAN_NOISE", "REC_LOSSES", "TARGETS", "repa_problem"]

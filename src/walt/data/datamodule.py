@@ -38,6 +38,8 @@ class WaltDataModule(L.LightningDataModule):
         strict, skip_bad, skip_irregular, spacing_tolerance_s: the :class:`ReadPolicy`.
         index_workers: processes used to parse logs when an index is (re)built.
         seed: keys the per-epoch permutation of the training set.
+        group_size: G > 1 keeps groups of up to G consecutive scenes of one log together in the training
+            permutation (``walt.data.sampler.group_order``): batches with same-clip neighbours.
         token_source: world-model tokens (``wm_tokens`` in every sample) or ``None``.
         token_store: a token-store directory to read ``wm_tokens`` from (instead of ``token_source``).
         token_store_hash: the world-model config hash the store must have been built with (``None``:
@@ -62,6 +64,7 @@ class WaltDataModule(L.LightningDataModule):
         spacing_tolerance_s: float = 0.1,
         index_workers: int = 0,
         seed: int = 0,
+        group_size: int = 1,
         token_source: TokenSource | None = None,
         token_store: str | None = None,
         token_store_hash: str | None = None,
@@ -93,6 +96,9 @@ class WaltDataModule(L.LightningDataModule):
         self.policy = ReadPolicy(strict, skip_bad, skip_irregular, spacing_tolerance_s)
         self.index_workers = int(index_workers)
         self.seed = int(seed)
+        self.group_size = int(group_size)
+        if self.group_size < 1:
+            raise ValueError(f"group_size={group_size}: a group holds at least one scene")
         if token_source is not None and token_store is not None:
             raise ValueError("give token_source or token_store, not both")
         self.token_source = token_source
@@ -192,7 +198,9 @@ class WaltDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         world, rank = self._world()
         per_rank = self._per_rank(self.batch_size, world, "the training batch_size")
-        sampler = GlobalPermutationSampler(self.dataset("train"), per_rank, world, rank, self.seed)
+        train = self.dataset("train")
+        logs = train.index.arrays["log"] if self.group_size > 1 else None
+        sampler = GlobalPermutationSampler(train, per_rank, world, rank, self.seed, self.group_size, logs)
         return self._loader("train", per_rank, sampler)
 
     def val_dataloader(self) -> DataLoader:

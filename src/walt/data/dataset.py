@@ -97,6 +97,16 @@ class SceneDataset(Dataset):
             batch["wm_tokens"] = torch.from_numpy(np.ascontiguousarray(self.token_source.read(self._token_rows[rows])))
         return batch
 
+    def token_mean(self, chunk: int = 4096) -> np.ndarray:
+        """(M, d_w) float64: the per-position mean of the world-model tokens of this split's scenes."""
+        if self._token_rows is None:
+            raise ValueError(f"split '{self.split}' has no world-model tokens")
+        total = np.zeros(self.token_source.token_shape, dtype=np.float64)
+        for start in range(0, len(self), chunk):
+            rows = self._token_rows[start : start + chunk]
+            total += self.token_source.read(np.sort(rows)).astype(np.float64).sum(axis=0)
+        return total / max(1, len(self))
+
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not -len(self) <= i < len(self):
             raise IndexError(f"scene {i} out of range for split '{self.split}' with {len(self)} scenes")

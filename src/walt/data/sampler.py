@@ -6,6 +6,12 @@ Every rank draws the same keyed permutation of the whole train set; global batch
 resumed run gets the same permutation back from ``(seed, epoch)``. The last incomplete global
 batch is dropped.
 
+With ``group_size`` G > 1 the permutation moves groups of up to G consecutive scenes of one log
+instead of single scenes (``group_order``), so a batch holds several neighbouring frames of a clip:
+the same-clip negatives of the WALT paper, whose contrastive batch flattens batch and frame
+dimensions. Each epoch shifts every log's group boundaries by a keyed offset, so which neighbours
+share a group changes; a group may straddle two batches.
+
 ``ResumableLoader`` keeps a resumed run on the batches of an uninterrupted one: every
 iteration starts at the fit loop's epoch, and the position inside an epoch is part of every
 Lightning checkpoint, so a run resumed from a checkpoint taken after batch ``k`` of epoch ``e``
@@ -20,7 +26,7 @@ from collections.abc import Callable, Iterator, Sized
 import numpy as np
 from torch.utils.data import DataLoader, DistributedSampler
 
-from walt.utils.keyed_random import keyed_permutation
+from walt.utils.keyed_random import KeyedRandom, keyed_permutation
 
 
 class GlobalPermutationSampler(DistributedSampler):
@@ -30,9 +36,24 @@ class GlobalPermutationSampler(DistributedSampler):
     it in another distributed sampler; ``set_epoch`` is called by Lightning every epoch.
     """
 
-    def __init__(self, dataset: Sized, batch_size: int, num_replicas: int = 1, rank: int = 0, seed: int = 0):
+    def __init__(
+        self,
+        dataset: Sized,
+        batch_size: int,
+        num_replicas: int = 1,
+        rank: int = 0,
+        seed: int = 0,
+        group_size: int = 1,
+        logs: np.ndarray | None = None,
+    ):
+        """``logs`` (N,): each sample's log, with a log's samples contiguous and in time order (a
+        scene index's rows); needed when ``group_size`` > 1."""
         if batch_size < 1 or num_replicas < 1 or not 0 <= rank < num_replicas:
             raise ValueError(f"invalid batch_size={batch_size}, num_replicas={num_replicas}, rank={rank}")
+        if group_size < 1 or (group_size > 1 and (logs is None or len(logs) != len(dataset))):
+            raise ValueError(f"group_size={group_size} needs group_size >= 1 and every sample's log")
+        self.group_size = int(group_size)
+        self.logs = None if logs is None else np.asarray(logs, dtype=np.int64)
         self.dataset = dataset
         self.batch_size = batch_size
         self.num_replicas = num_replicas
@@ -55,7 +76,10 @@ class GlobalPermutationSampler(DistributedSampler):
     def global_batches(self, epoch: int | None = None) -> np.ndarray:
         """(num_batches, num_replicas, batch_size) indices of every global batch of ``epoch``."""
         epoch = self.epoch if epoch is None else epoch
-        perm = keyed_permutation(self.seed, len(self.dataset), "epoch", epoch)
+        if self.group_size == 1:
+            perm = keyed_permutation(self.seed, len(self.dataset), "epoch", epoch)
+        else:
+            perm = group_order(self.logs, self.group_size, self.seed, epoch)
         return perm[: self.total_size].reshape(self.num_batches, self.num_replicas, self.batch_size)
 
     def __iter__(self) -> Iterator[int]:
@@ -82,6 +106,34 @@ class GlobalPermutationSampler(DistributedSampler):
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+
+
+def group_order(logs: np.ndarray, group_size: int, seed: int, epoch: int) -> np.ndarray:
+    """A keyed order of all samples in which groups of up to ``group_size`` consecutive samples of one
+    log stay together and in time order, and the groups are permuted.
+
+    ``logs`` (N,): each sample's log, a log's samples contiguous and in time order. A log's group
+    boundaries are shifted by a keyed offset in [0, G) per (epoch, log), so its first and last groups
+    may be shorter; every sample appears exactly once.
+    """
+    logs = np.asarray(logs, dtype=np.int64)
+    n = len(logs)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    new_log = np.r_[True, logs[1:] != logs[:-1]]
+    starts = np.flatnonzero(new_log)  # the first sample of each log
+    if len(starts) != len(np.unique(logs)):
+        raise ValueError("group_order needs each log's samples contiguous")
+    run = np.cumsum(new_log) - 1  # (N,) which log each sample is in, 0 ... L - 1
+    position = np.arange(n) - starts[run]  # position inside its log
+    offsets = (KeyedRandom(seed, "group_shift").bits(epoch, np.arange(len(starts)), 1)[:, 0] % group_size).astype(
+        np.int64
+    )
+    chunk = (position + offsets[run]) // group_size  # group inside its log
+    group = np.cumsum(np.r_[True, (run[1:] != run[:-1]) | (chunk[1:] != chunk[:-1])]) - 1  # (N,) global group id
+    rank = np.empty(group[-1] + 1, dtype=np.int64)
+    rank[keyed_permutation(seed, len(rank), "group_epoch", epoch)] = np.arange(len(rank))
+    return np.lexsort((np.arange(n), rank[group])).astype(np.int64)
 
 
 class ResumableLoader(DataLoader):

@@ -7,6 +7,18 @@ normalised teacher tokens (the means are not normalised again), so S costs O(N^2
 O(N^2 K M d). The symmetric cross-entropy is written for the global batch under DDP as
 open_clip's local loss with gathered features: each rank scores its own rows against every
 rank's columns, students gathered with gradients, teachers without, labels offset by rank.
+
+Two switches go beyond the paper (both off by default):
+
+- ``scale_reach``: the logit scale s = ln alpha gets a learning rate of its own,
+  ``ln(max_scale * init_temperature) / (scale_reach * total_steps)``. Adam moves a parameter by
+  about its learning rate per step, so at the tokenizer's rate of 1e-4 s travels at most ~0.3 in
+  a 3,000-step schedule and alpha stays near its start (14.3 -> 19.5 measured); with its own rate
+  it can reach its bound within ``scale_reach`` of the schedule, if the loss asks for it.
+- ``centre_teacher``: the teacher tokens minus their per-position mean over the train split
+  (``set_teacher_mean``) before they are normalised. A world model's tokens share a large
+  scene-independent part (the final norm's bias, positional embeddings, empty cells), which makes
+  every pair of scenes look alike to the cosine; centring leaves the part that tells scenes apart.
 """
 
 from __future__ import annotations
@@ -32,7 +44,8 @@ def token_pair_similarity(student: torch.Tensor, teacher: torch.Tensor, eps: flo
 
 
 class WALTAlignment(nn.Module):
-    """The projector g (z_sem -> d_w) and the learnable logit scale alpha = exp(s)."""
+    """The projector g (z_sem -> d_w) and the learnable logit scale alpha = exp(s); ``teacher_tokens``
+    (M) is needed with ``centre_teacher`` (the per-position mean is a buffer, so checkpoints carry it)."""
 
     def __init__(
         self,
@@ -42,12 +55,38 @@ class WALTAlignment(nn.Module):
         init_temperature: float = 0.07,
         max_scale: float = 100.0,
         eps: float = 1e-6,
+        scale_reach: float | None = 0.5,
+        centre_teacher: bool = False,
+        teacher_tokens: int | None = None,
     ):
         super().__init__()
         self.projector = nn.Sequential(nn.Linear(sem_channels, hidden), nn.GELU(), nn.Linear(hidden, teacher_channels))
-        self.logit_scale = nn.Parameter(torch.tensor(math.log(1.0 / init_temperature)))
+        self.init_log_scale = math.log(1.0 / init_temperature)
+        self.logit_scale = nn.Parameter(torch.tensor(self.init_log_scale))
         self.max_log_scale = math.log(max_scale)
         self.eps = eps
+        if scale_reach is not None and not 0.0 < float(scale_reach) <= 1.0:
+            raise ValueError(f"scale_reach={scale_reach}: a fraction of the schedule, in (0, 1]")
+        self.scale_reach = None if scale_reach is None else float(scale_reach)
+        self.centre_teacher = bool(centre_teacher)
+        if self.centre_teacher:
+            if teacher_tokens is None:
+                raise ValueError("centre_teacher needs the number of teacher tokens M (teacher_tokens)")
+            self.register_buffer("teacher_mean", torch.zeros(int(teacher_tokens), teacher_channels))
+
+    def own_learning_rates(self, total_steps: int) -> dict[str, float]:
+        """The logit scale's own rate under ``scale_reach`` (``walt.models.optim``), else none."""
+        if self.scale_reach is None:
+            return {}
+        distance = abs(self.max_log_scale - self.init_log_scale)  # from the start, also when resumed
+        return {"logit_scale": distance / (self.scale_reach * max(1, int(total_steps)))}
+
+    @torch.no_grad()
+    def set_teacher_mean(self, mean: torch.Tensor) -> None:
+        """The per-position mean (M, d_w) of the train split's teacher tokens (with ``centre_teacher``)."""
+        if not self.centre_teacher:
+            raise RuntimeError("set_teacher_mean: this alignment does not centre its teacher")
+        self.teacher_mean.copy_(torch.as_tensor(mean, dtype=self.teacher_mean.dtype))
 
     @torch.no_grad()
     def clamp_(self) -> None:
@@ -59,8 +98,12 @@ class WALTAlignment(nn.Module):
         return normalized_mean(self.projector(z_sem), self.eps)
 
     def teacher(self, wm_tokens: torch.Tensor) -> torch.Tensor:
-        """(b, M, d_w) frozen world-model tokens -> (b, d_w) normalised mean (no gradient)."""
-        return normalized_mean(wm_tokens.detach(), self.eps)
+        """(b, M, d_w) frozen world-model tokens -> (b, d_w) normalised mean (no gradient), centred per
+        position first with ``centre_teacher``."""
+        tokens = wm_tokens.detach()
+        if self.centre_teacher:
+            tokens = tokens.to(torch.promote_types(tokens.dtype, torch.float32)) - self.teacher_mean
+        return normalized_mean(tokens, self.eps)
 
     def forward(self, z_sem: torch.Tensor, wm_tokens: torch.Tensor) -> dict[str, torch.Tensor]:
         """L_WALT over the global batch for this rank's (b, K, C_sem) students and (b, M, d_w) teachers.

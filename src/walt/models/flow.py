@@ -8,6 +8,11 @@ on a uniform grid of N steps, z <- z + (1 / N) v(z, t). The loss object receives
 The draws are keyed (``walt.utils.keyed_random``): t and eps of a sample depend only on
 (seed, epoch, scene index), and the starting noise of a plan only on (sample seed, scene index),
 so plans are reproducible whatever the batch or rank.
+
+``PLAN_NOISE`` names how a plan's starting noise is keyed: ``scene`` (the paper's fresh noise for
+every scene) or ``log`` (ours, beyond the paper: one noise for all scenes of a log, so two
+consecutive plans of a log start from the same z_0 and differ only through their conditions,
+which is what NAVSIM's extended comfort compares).
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from collections.abc import Callable
 import torch
 import torch.nn.functional as F
 
+from walt.experiments import PLAN_NOISE
 from walt.utils.keyed_random import KeyedRandom
 
 Velocity = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (z_t (B, ...), t (B,)) -> v (B, ...)
@@ -56,9 +62,14 @@ class RectifiedFlow:
 
     # ------------------------------------------------------------------ sampling
 
-    def plan_noise(self, sample_seed: int, index: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
-        """The starting noise z_0 (B, *shape) of each scene's plan, keyed by (sample seed, scene index)."""
-        return KeyedRandom(sample_seed, "plan_noise").normal(0, index, shape)
+    def plan_noise(
+        self, sample_seed: int, index: torch.Tensor, shape: tuple[int, ...], per: str = "scene"
+    ) -> torch.Tensor:
+        """The starting noise z_0 (B, *shape) of each plan, keyed by (sample seed, ``index``): the scene
+        indices for ``per="scene"``, the log indices for ``per="log"`` (``PLAN_NOISE``)."""
+        if per not in PLAN_NOISE:
+            raise ValueError(f"unknown plan noise {per!r}; expected one of {PLAN_NOISE}")
+        return KeyedRandom(sample_seed, "plan_noise" if per == "scene" else "plan_noise_log").normal(0, index, shape)
 
     @torch.no_grad()
     def sample(self, velocity: Velocity, z0: torch.Tensor, steps: int | None = None) -> torch.Tensor:

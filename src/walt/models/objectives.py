@@ -1,7 +1,7 @@
 """The training objectives as loss objects: each returns its named terms and their weighted total.
 
 ``TokenizerObjective`` is Stage 1's loss (WALT paper, Eq. for L_Stage1):
-``lambda_rec * L_rec`` plus, by objective, ``lambda_align * L_WALT`` (walt) or
+``lambda_rec * L_rec`` (``REC_LOSSES``) plus, by objective, ``lambda_align * L_WALT`` (walt) or
 ``lambda_pred * L_pred + lambda_sigreg' * SIGReg`` (jepa, JEPA-Traj). ``PlannerObjective`` is
 Stage 2's: the rectified-flow loss plus, for REPA-Traj, ``weight * (1 - cos)`` between the
 projected trajectory stream and the frozen JEPA-Traj tokenizer's z_sem. A task calls the
@@ -16,15 +16,22 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from walt.experiments import OBJECTIVES
+from walt.experiments import OBJECTIVES, REC_LOSSES
 from walt.models.alignment import WALTAlignment, retrieval_accuracy
 from walt.models.distributed import all_gather_no_grad
 from walt.models.flow import RectifiedFlow
 from walt.models.jepa import NUM_ANCHORS, JEPAPredictor, random_directions, scene_poses, sigreg_global, windows
+from walt.models.kinematics import kinematic_l1
 from walt.models.repa import REPAProjector, group_tokens, repa_loss
 from walt.models.targets import TrajectoryTarget
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer
 from walt.utils.keyed_random import KeyedRandom, keyed_generator
+
+# L_rec's readings (REC_LOSSES). The paper writes L_rec = E_A ||A_hat - A||_1: the l1 norm of a
+# trajectory's error, its P x 3 entries in their own units (metres, radians), averaged over
+# trajectories ("paper", the default: the norm is of A, which the paper gives in metres and radians).
+# "normalized" is the mean absolute error of the coordinates standardised per waypoint and channel: a
+# 24x smaller scale, and 1 cm of lateral error at 0.5 s weighs as much as metres at 4 s.
 
 
 @dataclass
@@ -53,21 +60,30 @@ class TokenizerObjective(nn.Module):
         align: dict,
         jepa: dict,
         seed: int,
+        rec_loss: str = "paper",
+        lambda_kinematics: float = 0.0,
         teacher_channels: int | None = None,
+        teacher_tokens: int | None = None,
         global_batch: int | None = None,
     ):
+        """``lambda_kinematics`` > 0 (ours, beyond the paper) adds the l1 error of the reconstruction's
+        velocities, accelerations and yaw rates (``walt.models.kinematics``) to L_rec's poses."""
         super().__init__()
         if objective not in OBJECTIVES:
             raise ValueError(f"unknown Stage 1 objective {objective!r}; expected one of {OBJECTIVES}")
+        if rec_loss not in REC_LOSSES:
+            raise ValueError(f"unknown reconstruction loss {rec_loss!r}; expected one of {REC_LOSSES}")
         self.objective, self.p_sem = objective, tokenizer.p_sem
-        self.lambda_rec = float(lambda_rec)
+        self.lambda_rec, self.rec_loss, self.lambda_kinematics = float(lambda_rec), rec_loss, float(lambda_kinematics)
         self.mask_random = KeyedRandom(seed, "sem_mask")
         self.alignment = self.predictor = None
         if objective == "walt":
             if teacher_channels is None:
                 raise ValueError("walt's L_WALT needs the world model's token width (teacher_channels)")
             self.lambda_align = float(lambda_align)
-            self.alignment = WALTAlignment(tokenizer.sem_channels, teacher_channels, **align)
+            self.alignment = WALTAlignment(
+                tokenizer.sem_channels, teacher_channels, teacher_tokens=teacher_tokens, **align
+            )
         if objective == "jepa":
             if global_batch is None:
                 raise ValueError("JEPA-Traj's SIGReg weight needs the global batch size")
@@ -80,12 +96,24 @@ class TokenizerObjective(nn.Module):
 
     # ------------------------------------------------------------------ terms
 
-    def reconstruct(self, tokenizer: TrajectoryTokenizer, batch: dict, epoch: int | None) -> tuple[dict, torch.Tensor]:
-        """Encode and decode the trajectory (z_sem masked per sample when ``epoch`` is given: training)."""
+    def reconstruct(self, tokenizer: TrajectoryTokenizer, batch: dict, epoch: int | None) -> tuple[dict, dict]:
+        """Encode and decode the trajectory (z_sem masked per sample when ``epoch`` is given: training);
+        the reconstruction terms ``rec`` (and ``kinematics`` when it has a weight)."""
         traj = batch["trajectory"]
         mask = None if epoch is None else self.mask_random.bernoulli(self.p_sem, epoch, batch["scene_idx"])
         out = tokenizer(traj, mask)
-        return out, F.l1_loss(out["recon_n"], tokenizer.normalize(traj))
+        if self.rec_loss == "paper":
+            recon = tokenizer.denormalize(out["recon_n"])
+            terms = {"rec": (recon - traj).abs().flatten(1).sum(1).mean()}
+        else:
+            terms = {"rec": F.l1_loss(out["recon_n"], tokenizer.normalize(traj))}
+        if self.lambda_kinematics > 0:
+            terms["kinematics"] = kinematic_l1(tokenizer.denormalize(out["recon_n"]), traj)
+        return out, terms
+
+    def reconstruction_total(self, rec: dict) -> torch.Tensor:
+        total = self.lambda_rec * rec["rec"]
+        return total + self.lambda_kinematics * rec["kinematics"] if "kinematics" in rec else total
 
     def alignment_terms(self, batch: dict, z_sem: torch.Tensor) -> tuple[dict, dict]:
         """L_WALT and its two directions, and (logged only) retrieval accuracy and alpha."""
@@ -126,7 +154,7 @@ class TokenizerObjective(nn.Module):
     def forward(self, tokenizer: TrajectoryTokenizer, batch: dict, epoch: int, step: int) -> tuple[Terms, dict]:
         """The training loss of one batch, and the tokenizer's output."""
         out, rec = self.reconstruct(tokenizer, batch, epoch)
-        terms = Terms(self.lambda_rec * rec, {"rec": rec})
+        terms = Terms(self.reconstruction_total(rec), dict(rec))
         if self.alignment is not None:
             losses, terms.stats = self.alignment_terms(batch, out["z_sem"])
             terms.losses |= losses
@@ -143,7 +171,7 @@ class TokenizerObjective(nn.Module):
     def validate(self, tokenizer: TrajectoryTokenizer, batch: dict) -> tuple[Terms, dict]:
         """Validation terms (no masking, no JEPA windows): rec, and L_WALT with its stats for walt."""
         out, rec = self.reconstruct(tokenizer, batch, None)
-        terms = Terms(rec, {"rec": rec})
+        terms = Terms(self.reconstruction_total(rec), dict(rec))
         if self.alignment is not None:
             losses, terms.stats = self.alignment_terms(batch, out["z_sem"])
             terms.losses["walt"] = losses["walt"]

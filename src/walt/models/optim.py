@@ -2,8 +2,11 @@
 
 AdamW over two parameter groups: weight decay on matrices, none on vectors and scalars (biases,
 norms, the logit scale) nor on the parameters a module names in ``no_weight_decay()`` (positional
-embeddings, as timm does). The schedule is a linear warm-up and then either a constant rate or a
-cosine from the peak down to ``floor`` times the peak at the last step.
+embeddings, as timm does). A module may give some of its parameters a learning rate of their own
+(``own_learning_rates(total_steps)``: ``{name: lr}``; WALT's logit scale); each gets a group of its
+own without weight decay, and the schedule scales it as it scales the others. The schedule is a
+linear warm-up and then either a constant rate or a cosine from the peak down to ``floor`` times
+the peak at the last step.
 """
 
 from __future__ import annotations
@@ -46,17 +49,32 @@ def no_weight_decay_names(module: nn.Module) -> set[str]:
     return names
 
 
-def param_groups(module: nn.Module, weight_decay: float, decay_vectors: bool = False) -> list[dict]:
-    """Trainable parameters split into a decayed and an undecayed group (see the module docstring)."""
-    skip = no_weight_decay_names(module)
-    decay, no_decay = [], []
+def own_learning_rates(module: nn.Module, total_steps: int) -> dict[str, float]:
+    """Full names of the parameters that submodules give a learning rate of their own, and those rates."""
+    rates = {}
+    for prefix, sub in module.named_modules():
+        if hasattr(sub, "own_learning_rates"):
+            rates |= {f"{prefix}.{n}" if prefix else n: lr for n, lr in sub.own_learning_rates(total_steps).items()}
+    return rates
+
+
+def param_groups(
+    module: nn.Module, weight_decay: float, decay_vectors: bool = False, own_rates: dict[str, float] | None = None
+) -> list[dict]:
+    """Trainable parameters split into a decayed and an undecayed group, and one group per parameter
+    with a rate of its own in ``own_rates`` (see the module docstring)."""
+    skip, own_rates = no_weight_decay_names(module), own_rates or {}
+    decay, no_decay, own = [], [], []
     for name, p in module.named_parameters():
         if not p.requires_grad:
+            continue
+        if name in own_rates:
+            own.append({"params": [p], "weight_decay": 0.0, "lr": float(own_rates[name])})
             continue
         exempt = not decay_vectors and (p.ndim < 2 or name in skip)
         (no_decay if exempt else decay).append(p)
     groups = [{"params": decay, "weight_decay": weight_decay}]
-    return groups + ([{"params": no_decay, "weight_decay": 0.0}] if no_decay else [])
+    return groups + ([{"params": no_decay, "weight_decay": 0.0}] if no_decay else []) + own
 
 
 def lr_factor(step: int, total: int, warmup: int, schedule: str, floor: float = 0.0) -> float:
@@ -72,10 +90,11 @@ def lr_factor(step: int, total: int, warmup: int, schedule: str, floor: float = 
 
 def configure_optimizer(module: nn.Module, cfg: OptimConfig, total_steps: int) -> dict:
     """``configure_optimizers``'s return value: AdamW and, unless flat, a per-step LambdaLR."""
-    opt = torch.optim.AdamW(param_groups(module, cfg.weight_decay, cfg.decay_vectors), lr=cfg.lr, betas=cfg.betas)
+    total = max(1, int(total_steps))
+    groups = param_groups(module, cfg.weight_decay, cfg.decay_vectors, own_learning_rates(module, total))
+    opt = torch.optim.AdamW(groups, lr=cfg.lr, betas=cfg.betas)
     if cfg.schedule == "constant" and cfg.warmup_steps == 0:
         return {"optimizer": opt}
-    total = max(1, int(total_steps))
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda step: lr_factor(step, total, cfg.warmup_steps, cfg.schedule, cfg.floor)
     )

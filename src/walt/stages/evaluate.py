@@ -53,10 +53,12 @@ def _agent(cfg: DictConfig) -> tuple[str, dict[str, np.ndarray] | str, dict]:
         path = Path(cfg.eval.predictions)
         digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
         return path.stem, load_predictions(path), {"predictions": digest}
+    from walt.stages.plan import plan_entry
     from walt.stages.planner import planner_entry
 
     entry = planner_entry(cfg.paths.store, cfg)
-    return OmegaConf.select(cfg, "experiment_name") or "planner", entry, {"planner": entry.hash}
+    identity = {"planner": entry.hash, "plan": plan_entry(cfg, str(cfg.eval.split)).hash}  # plan.noise included
+    return OmegaConf.select(cfg, "experiment_name") or "planner", entry, identity
 
 
 def _summary(rows: list[dict], vs, extra: dict) -> dict:

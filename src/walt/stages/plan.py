@@ -46,7 +46,11 @@ def plan_entry(cfg: DictConfig, split: str) -> StageEntry:
 
     data = OmegaConf.to_container(cfg.data, resolve=True)
     scenes = {k: data[k] for k in SCENE_KEYS if k != "splits"}
-    key = {"split": split, "scenes": OmegaConf.to_container(_split_config(cfg, split), resolve=True) | scenes}
+    key = {
+        "split": split,
+        "scenes": OmegaConf.to_container(_split_config(cfg, split), resolve=True) | scenes,
+        "noise": str(cfg.plan.noise),
+    }
     inputs = {"planner": planner_entry(cfg.paths.store, cfg).hash} | token_inputs(cfg, (split,))
     return StageStore(cfg.paths.store).entry("plan", key, inputs)
 
@@ -74,7 +78,7 @@ def build_plans(cfg: DictConfig, split: str) -> StageEntry:
 
     def make(work: Path) -> None:
         started = time.perf_counter()
-        plans = plan_split(task, dataset, int(cfg.plan.batch_size), bool(cfg.plan.progress))
+        plans = plan_split(task, dataset, int(cfg.plan.batch_size), bool(cfg.plan.progress), str(cfg.plan.noise))
         seconds = time.perf_counter() - started
         save_plans_npz(plans, work / PLANS)
         pred = torch.from_numpy(np.stack([plans[t] for t in dataset.index.tokens]))

@@ -33,6 +33,8 @@ def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
         "objective": objective,
         "model": plain(t.model),
         "lambda_rec": t.lambda_rec,
+        "rec_loss": t.rec_loss,
+        "lambda_kinematics": t.lambda_kinematics,
         "optim": plain(t.optim),
         "train": plain(t.train),
         "seed": int(cfg.seed),
@@ -53,19 +55,21 @@ def tokenizer_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     return StageStore(store_root).entry("tokenizer", key, inputs)
 
 
-def build_task(cfg: DictConfig, teacher_channels: int | None = None):
-    """The Stage 1 task of ``cfg.tokenizer`` (walt needs the world model's token width)."""
+def build_task(cfg: DictConfig, teacher_shape: tuple[int, int] | None = None):
+    """The Stage 1 task of ``cfg.tokenizer`` (walt needs the world model's token shape (M, d_w))."""
     from walt.tasks.tokenizer import TokenizerTask
 
     t = cfg.tokenizer
-    loss = {k: plain(t[k]) for k in ("lambda_rec", "lambda_align", "align", "jepa")}
+    loss = {k: plain(t[k]) for k in ("lambda_rec", "lambda_align", "align", "jepa", "rec_loss", "lambda_kinematics")}
+    walt = t.objective == "walt" and teacher_shape is not None
     return TokenizerTask(
         model=plain(t.model),
         objective=t.objective,
         loss=loss,
         optim=plain(t.optim),
         seed=int(cfg.seed),
-        teacher_channels=teacher_channels if t.objective == "walt" else None,
+        teacher_channels=int(teacher_shape[1]) if walt else None,
+        teacher_tokens=int(teacher_shape[0]) if walt else None,
         global_batch=int(t.train.batch_size),
     )
 
@@ -77,12 +81,12 @@ def _train(cfg: DictConfig, work: Path) -> None:
     needs_tokens = t.objective == "walt"
 
     def build():
-        overrides = {"batch_size": int(t.train.batch_size)}
+        overrides = {"batch_size": int(t.train.batch_size), "group_size": int(t.train.group_size)}
         if not needs_tokens:
             overrides |= {"token_store": None, "token_store_hash": None}
         datamodule = training_datamodule(cfg, **overrides)
         datamodule.setup()  # here, so the main process knows the splits (spawned DDP ranks get a copy)
-        teacher = int(datamodule.token_source.token_shape[-1]) if needs_tokens else None
+        teacher = tuple(datamodule.token_source.token_shape) if needs_tokens else None
         return datamodule, build_task(cfg, teacher)
 
     name = f"tokenizer_{t.objective}"

@@ -75,17 +75,23 @@ class PlannerTask(TrainingTask):
         return self.net.encode_condition(batch["wm_tokens"].float(), batch["ego_status"])
 
     @torch.no_grad()
-    def sample(self, batch, steps: int | None = None, sample_seed: int | None = None) -> torch.Tensor:
-        """Sampled standardised targets (B, tokens, channels); the noise is keyed by (sample seed, scene)."""
+    def sample(
+        self, batch, steps: int | None = None, sample_seed: int | None = None, noise: str = "scene"
+    ) -> torch.Tensor:
+        """Sampled standardised targets (B, tokens, channels); the noise is keyed by (sample seed, scene),
+        or by (sample seed, log) with ``noise="log"`` (``walt.models.flow.PLAN_NOISE``)."""
         seed = self.sample_seed if sample_seed is None else sample_seed
-        z0 = self.flow.plan_noise(seed, batch["scene_idx"], self.target.shape).to(self.device)
+        index = batch["log_idx"] if noise == "log" else batch["scene_idx"]
+        z0 = self.flow.plan_noise(seed, index, self.target.shape, noise).to(self.device)
         cond = self.condition(batch)
         return self.flow.sample(lambda z, t: self.net(z, t, cond=cond), z0, steps)
 
     @torch.no_grad()
-    def plan(self, batch, steps: int | None = None, sample_seed: int | None = None) -> torch.Tensor:
+    def plan(
+        self, batch, steps: int | None = None, sample_seed: int | None = None, noise: str = "scene"
+    ) -> torch.Tensor:
         """Sampled plans (B, 8, 3) in metres and radians (latents decoded by the frozen tokenizer)."""
-        return self.target.decode(self.sample(batch, steps, sample_seed))
+        return self.target.decode(self.sample(batch, steps, sample_seed, noise))
 
     # ------------------------------------------------------------------ steps
 
@@ -132,8 +138,11 @@ class PlannerTask(TrainingTask):
 
 
 @torch.no_grad()
-def plan_split(task: PlannerTask, dataset, batch_size: int = 256, progress: bool = True) -> dict[str, np.ndarray]:
-    """``{scene token: (8, 3) float32 poses}`` for every scene of a ``SceneDataset``, one process."""
+def plan_split(
+    task: PlannerTask, dataset, batch_size: int = 256, progress: bool = True, noise: str = "scene"
+) -> dict[str, np.ndarray]:
+    """``{scene token: (8, 3) float32 poses}`` for every scene of a ``SceneDataset``, one process; ``noise``
+    keys each plan's starting noise by scene or by log (``walt.models.flow.PLAN_NOISE``)."""
     task.eval()
     device = task.device
     out: dict[str, np.ndarray] = {}
@@ -141,6 +150,6 @@ def plan_split(task: PlannerTask, dataset, batch_size: int = 256, progress: bool
     for start in tqdm(starts, desc=f"planning {dataset.split}", unit="batch", disable=not progress):
         batch = dataset.__getitems__(list(range(start, min(start + batch_size, len(dataset)))))
         batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        for token, poses in zip(batch["scene_token"], task.plan(batch).float().cpu().numpy(), strict=True):
+        for token, poses in zip(batch["scene_token"], task.plan(batch, noise=noise).float().cpu().numpy(), strict=True):
             out[token] = poses
     return out

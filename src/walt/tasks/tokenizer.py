@@ -32,6 +32,7 @@ class TokenizerTask(TrainingTask):
         optim: dict,
         seed: int,
         teacher_channels: int | None = None,
+        teacher_tokens: int | None = None,
         global_batch: int | None = None,
     ):
         super().__init__()
@@ -42,15 +43,19 @@ class TokenizerTask(TrainingTask):
             self.tokenizer.cfg,
             seed=seed,
             teacher_channels=teacher_channels,
+            teacher_tokens=teacher_tokens,
             global_batch=global_batch,
             **loss,
         )
 
     def setup(self, stage: str) -> None:
         dm = getattr(self.trainer, "datamodule", None)
-        if stage == "fit" and dm is not None:  # normalisation from the train split only
-            train = torch.from_numpy(dm.dataset("train").index.arrays["trajectory"])
-            self.tokenizer.set_normalization(train.to(self.device))
+        if stage == "fit" and dm is not None:  # normalisation (and the teacher's centre) from the train split only
+            train = dm.dataset("train")
+            self.tokenizer.set_normalization(torch.from_numpy(train.index.arrays["trajectory"]).to(self.device))
+            alignment = self.objective.alignment
+            if alignment is not None and alignment.centre_teacher:
+                alignment.set_teacher_mean(torch.from_numpy(train.token_mean()))
 
     def training_step(self, batch, batch_idx):
         terms, _ = self.objective(self.tokenizer, batch, self.current_epoch, self.global_step)
