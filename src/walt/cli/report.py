@@ -1,15 +1,18 @@
-"""``walt-report <sweep dir>``: the paper's tables from a sweep's ``results.json`` files.
+"""``walt-report <sweep dir> [<sweep dir> ...]``: the paper's tables from sweeps' ``results.json`` files.
 
 Table 3 (NAVSIM v1.1: NC, DAC, EP, TTC, C, PDMS) and Table 2 (v2.2: NC, DAC, DDC, TLC, EP, TTC,
 LK, HC, EC, EPDMS) as mean ± std over seeds with the number of seeds; each variant's paired
-difference to ``raw`` (same seed, same scene) with a 95% interval from a bootstrap that resamples
-whole logs; the human and constant-velocity rows; the FLOPs table. Printed and written to
-``<dir>/report.md`` (or ``--out``).
+difference (PDMS, EPDMS, EC) to the baseline (``raw``, or ``--baseline``; same seed, same scene)
+with a 95% interval from a bootstrap that resamples whole logs, and the interval's half-width: the
+smallest difference this design can tell from zero; the human and constant-velocity rows; the
+FLOPs table. A variant is a run's ``experiment_name`` (a sweep of a switch can name its runs, e.g.
+``experiment_name=walt_centred``). Printed and written to ``<first dir>/report.md`` (or ``--out``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 from collections import defaultdict
 from pathlib import Path
@@ -23,14 +26,15 @@ from walt.stages.results import RunResult, read_results
 COLUMNS = {"pdms": TABLE_COLUMNS["v1"], "epdms": TABLE_COLUMNS["v2"]}
 
 
-def find_results(root: Path) -> list[RunResult]:
-    """The runs below ``root`` scored with both versions (eval.version=both)."""
-    try:
-        runs = [r for r in read_results(root) if r.scored and r.experiment]
-    except FileNotFoundError:
-        runs = []
+def find_results(*roots: Path) -> list[RunResult]:
+    """The runs below each of ``roots`` scored with both versions (eval.version=both)."""
+    runs = []
+    for root in roots:
+        with contextlib.suppress(FileNotFoundError):  # a root without results adds none
+            runs += [r for r in read_results(root) if r.scored and r.experiment]
     if not runs:
-        raise SystemExit(f"{root}: no results.json with scores below it (run walt-train -m experiment=... first)")
+        where = ", ".join(map(str, roots))
+        raise SystemExit(f"{where}: no results.json with scores below it (run walt-train -m experiment=... first)")
     return runs
 
 
@@ -50,15 +54,16 @@ def _scenes(run: RunResult) -> dict[str, dict]:
 
 
 def paired_difference(
-    runs: dict[tuple[str, int], dict], variant: str, column: str, n_boot: int, seed: int
+    runs: dict[tuple[str, int], dict], variant: str, column: str, n_boot: int, seed: int, baseline: str = BASELINE
 ) -> tuple[float, float, float, int] | None:
-    """Mean (variant - raw) over (seed, scene) pairs and a 95% bootstrap interval resampling logs."""
+    """Mean (variant - baseline) over (seed, scene) pairs and a 95% bootstrap interval resampling logs;
+    scenes without a value in either run (EC of a log's first scene) are left out."""
     diffs, logs = [], []
-    seeds = sorted(s for (e, s) in runs if e == variant and (BASELINE, s) in runs)
+    seeds = sorted(s for (e, s) in runs if e == variant and (baseline, s) in runs)
     for s in seeds:
-        a, b = _scenes(runs[(variant, s)]), _scenes(runs[(BASELINE, s)])
+        a, b = _scenes(runs[(variant, s)]), _scenes(runs[(baseline, s)])
         for token, row in a.items():
-            if token in b:
+            if token in b and row[column] != "" and b[token][column] != "":
                 diffs.append(float(row[column]) - float(b[token][column]))
                 logs.append(row["log_name"])
     if not diffs:
@@ -102,14 +107,15 @@ def _flops_table(runs) -> list[str]:
     return lines
 
 
-def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
-    runs = _latest_per_key(find_results(root))
+def report(roots: Path | list[Path], n_boot: int = 2000, seed: int = 0, baseline: str = BASELINE) -> str:
+    roots = [roots] if isinstance(roots, Path) else list(roots)
+    runs = _latest_per_key(find_results(*roots))
     found = {e for e, _ in runs}
     experiments = [e for e in EXPERIMENTS if e in found] + sorted(found - set(EXPERIMENTS))
     by_exp = defaultdict(list)
     for (e, _), r in sorted(runs.items()):
         by_exp[e].append(r)
-    lines = [f"# walt report: {root}", ""]
+    lines = [f"# walt report: {', '.join(map(str, roots))}", ""]
     n_scenes = sorted({r["eval"]["scenes"] for r in runs.values()})
     lines += [
         f"{len(runs)} runs; scored split {sorted({r['eval']['split'] for r in runs.values()})}, "
@@ -129,34 +135,33 @@ def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
                 lines.append(f"| {base} | – | " + " | ".join(f"{100 * scores[k]:.1f}" for k in cols) + " |")
         lines.append("")
     lines += [
-        "## Paired difference to raw (same seed, same scene)",
+        f"## Paired difference to {baseline} (same seed, same scene)",
         "",
-        f"Mean over (seed, scene) pairs, in points; 95% interval from a bootstrap over logs ({n_boot} resamples).",
+        f"Mean over (seed, scene) pairs, in points; 95% interval from a bootstrap over logs ({n_boot} resamples); "
+        "± is the interval's half-width, the smallest difference this design tells from zero "
+        "(a difference well inside it is not evidence either way).",
         "",
-        "| variant | seeds | Δ PDMS | 95% CI | Δ EPDMS | 95% CI |",
-        "|---|---:|---:|---|---:|---|",
+        "| variant | seeds | Δ PDMS | 95% CI | ± | Δ EPDMS | 95% CI | ± | Δ EC | 95% CI | ± |",
+        "|---|---:|---:|---|---:|---:|---|---:|---:|---|---:|",
     ]
     for e in experiments:
-        if e == BASELINE:
+        if e == baseline:
             continue
-        d1 = paired_difference(runs, e, "v1_pdms", n_boot, seed)
-        d2 = paired_difference(runs, e, "v2_epdms", n_boot, seed)
-        if d1 is None:
-            lines.append(f"| {e} | 0 | (no raw run of the same seed) | | | |")
+        ds = [paired_difference(runs, e, c, n_boot, seed, baseline) for c in ("v1_pdms", "v2_epdms", "v2_ec")]
+        if ds[0] is None:
+            lines.append(f"| {e} | 0 | (no {baseline} run of the same seed) |" + " |" * 8)
             continue
-        lines.append(
-            f"| {e} | {d1[3]} | {100 * d1[0]:+.2f} | [{100 * d1[1]:+.2f}, {100 * d1[2]:+.2f}] | "
-            f"{100 * d2[0]:+.2f} | [{100 * d2[1]:+.2f}, {100 * d2[2]:+.2f}] |"
-        )
+        cells = [f"{100 * d[0]:+.2f} | [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}] | {50 * (d[2] - d[1]):.2f}" for d in ds]
+        lines.append(f"| {e} | {ds[0][3]} | " + " | ".join(cells) + " |")
     lines += _flops_table(runs.values())
-    raw, blind = by_exp.get(BASELINE), by_exp.get(CONTROL)
+    raw, blind = by_exp.get(baseline), by_exp.get(CONTROL)
     if raw and blind:
         gap = 100 * (np.mean([r["pdms"]["pdms"] for r in raw]) - np.mean([r["pdms"]["pdms"] for r in blind]))
         if gap > 0:
-            verdict = f"raw beats blind by {gap:.1f} PDMS points: the world-model tokens inform the plans here."
+            verdict = f"{baseline} beats blind by {gap:.1f} PDMS points: the world-model tokens inform the plans here."
         else:
             verdict = (
-                f"raw does not beat blind ({gap:+.1f} PDMS points): the world-model tokens are not used, "
+                f"{baseline} does not beat blind ({gap:+.1f} PDMS points): the world-model tokens are not used, "
                 "so this world (or this scale) does not test WALT's premise."
             )
         lines += ["", verdict]
@@ -165,14 +170,15 @@ def report(root: Path, n_boot: int = 2000, seed: int = 0) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("root", help="a sweep directory (or any folder with results.json files below it)")
-    parser.add_argument("--out", help="where to write the markdown (default <root>/report.md)")
+    parser.add_argument("roots", nargs="+", help="sweep directories (or any folders with results.json files below)")
+    parser.add_argument("--out", help="where to write the markdown (default <first root>/report.md)")
     parser.add_argument("--bootstrap", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--baseline", default=BASELINE, help=f"the variant differences are taken to ({BASELINE})")
     args = parser.parse_args(argv)
-    root = Path(args.root)
-    text = report(root, args.bootstrap, args.seed)
-    out = Path(args.out) if args.out else root / "report.md"
+    roots = [Path(r) for r in args.roots]
+    text = report(roots, args.bootstrap, args.seed, args.baseline)
+    out = Path(args.out) if args.out else roots[0] / "report.md"
     from walt.utils.io import atomic_write_text
 
     atomic_write_text(out, text)
