@@ -203,5 +203,6 @@ def test_log_keyed_plan_noise_is_shared_within_a_log_and_differs_across_logs():
     fresh = flow.plan_noise(7, scenes, (2, 32))
     assert torch.equal(fresh, KeyedRandom(7, "plan_noise").normal(0, scenes, (2, 32)))  # the paper's, unchanged
     assert not torch.allclose(fresh[0], fresh[1])
+    assert torch.equal(flow.plan_noise(7, scenes, (2, 32), per="zero"), torch.zeros(6, 2, 32))
     with pytest.raises(ValueError, match="unknown plan noise"):
         flow.plan_noise(7, scenes, (2, 32), per="clip")

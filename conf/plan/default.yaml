@@ -3,8 +3,8 @@
 split: ${eval.split}        # a configured split of data.splits (on real logs: data.splits.test = navtest,
                             # a private test set, ...); it needs world-model tokens, no metric cache
 batch_size: 256             # scenes per planning batch
-noise: scene                # each plan's starting noise keyed per scene (the paper) | log: one noise for all
-                            # scenes of a log (ours: consecutive plans start alike; see docs/evaluation.md)
+noise: scene                # each plan's starting noise keyed per scene (the paper) | ours: log (one noise for
+                            # all scenes of a log) | zero (z_0 = 0); experiments/results/ec_decomposition.md
 progress: true
 export:                     # navsim's submission pickle of these plans; needs navsim's devkit importable
   path: null                # here (else the plans .npz in the run folder and the adapter command are logged)

@@ -15,10 +15,12 @@ $train -m seed=$seeds experiment=walt,ae,raw,jepa,repa,blind
 # 2. Beyond the paper, each a switch (ours), its runs named by experiment_name (which only names them):
 #    the centred teacher (walt only: the other objectives have no teacher);
 $train -m seed=$seeds experiment=walt experiment_name=walt_centred tokenizer.align.centre_teacher=true
-#    plans whose starting noise is shared by the scenes of a log (every variant; replans and rescores
-#    the planners of step 1; report them against raw_log_noise);
-for e in raw ae jepa repa walt blind; do
-  $train -m seed=$seeds experiment=$e experiment_name=${e}_log_noise plan.noise=log
+#    plans whose starting noise is shared by the scenes of a log, or zero (every variant; these replan
+#    and rescore the planners of step 1; report them against raw_log_noise / raw_zero_noise);
+for noise in log zero; do
+  for e in raw ae jepa repa walt blind; do
+    $train -m seed=$seeds experiment=$e experiment_name=${e}_${noise}_noise plan.noise=$noise
+  done
 done
 #    the kinematic reconstruction term (every variant with a tokenizer; repa's is jepa's).
 for e in walt ae jepa; do

@@ -16,7 +16,7 @@ CONTROL = "blind"  # raw conditioned on another scene's tokens
 OBJECTIVES = ("ae", "walt", "jepa")  # Stage 1 objectives (tokenizer.objective); raw and blind have none
 TARGETS = ("raw", "latent")  # what the Stage 2 planner generates (planner.target)
 REC_LOSSES = ("paper", "normalized")  # readings of Stage 1's L_rec (tokenizer.rec_loss; walt.models.objectives)
-PLAN_NOISE = ("scene", "log")  # how a plan's starting noise is keyed (plan.noise; walt.models.flow)
+PLAN_NOISE = ("scene", "log", "zero")  # a plan's starting noise (plan.noise; walt.models.flow)
 
 
 def repa_problem(target: str | None, objective: str | None) -> str | None:

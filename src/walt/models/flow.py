@@ -9,10 +9,11 @@ The draws are keyed (``walt.utils.keyed_random``): t and eps of a sample depend 
 (seed, epoch, scene index), and the starting noise of a plan only on (sample seed, scene index),
 so plans are reproducible whatever the batch or rank.
 
-``PLAN_NOISE`` names how a plan's starting noise is keyed: ``scene`` (the paper's fresh noise for
-every scene) or ``log`` (ours, beyond the paper: one noise for all scenes of a log, so two
-consecutive plans of a log start from the same z_0 and differ only through their conditions,
-which is what NAVSIM's extended comfort compares).
+``PLAN_NOISE`` names a plan's starting noise: ``scene`` (the paper's fresh noise for every scene),
+and, beyond the paper (ours), ``log`` (one noise for all scenes of a log, so two consecutive plans
+of a log start from the same z_0 and differ only through their conditions, which is what NAVSIM's
+extended comfort compares) or ``zero`` (z_0 = 0, the noise distribution's mode, for every scene: a
+deterministic plan; experiments/results/ec_decomposition.md measures all three).
 """
 
 from __future__ import annotations
@@ -66,9 +67,11 @@ class RectifiedFlow:
         self, sample_seed: int, index: torch.Tensor, shape: tuple[int, ...], per: str = "scene"
     ) -> torch.Tensor:
         """The starting noise z_0 (B, *shape) of each plan, keyed by (sample seed, ``index``): the scene
-        indices for ``per="scene"``, the log indices for ``per="log"`` (``PLAN_NOISE``)."""
+        indices for ``per="scene"``, the log indices for ``per="log"``; zeros for ``per="zero"``."""
         if per not in PLAN_NOISE:
             raise ValueError(f"unknown plan noise {per!r}; expected one of {PLAN_NOISE}")
+        if per == "zero":
+            return torch.zeros(len(index), *shape, device=index.device)
         return KeyedRandom(sample_seed, "plan_noise" if per == "scene" else "plan_noise_log").normal(0, index, shape)
 
     @torch.no_grad()
