@@ -66,14 +66,20 @@ def test_paper_l_rec_is_the_l1_norm_of_each_trajectory_in_metres_and_radians():
 def test_kinematics_of_a_hand_computed_plan():
     poses = torch.zeros(1, 8, 3)
     poses[0, :, 0] = torch.tensor([1.0, 3.0, 6.0, 10.0, 15.0, 21.0, 28.0, 36.0])  # 2, 4, 6 ... m/s
-    poses[0, :, 2] = 0.05 * torch.arange(1, 9)  # 0.1 rad/s
+    poses[0, :, 2] = 0.05 * torch.arange(1, 9) ** 2  # yaw rates 0.1, 0.3, 0.5 ... rad/s
     k = kinematics(poses)
     assert torch.allclose(k["velocity"][0, :, 0], 2.0 * torch.arange(1, 9))
-    assert torch.allclose(k["acceleration"][0, :, 0], torch.tensor([4.0] * 8))  # the first from rest
-    assert torch.allclose(k["yaw_rate"][0], torch.full((8,), 0.1))
+    assert torch.allclose(k["acceleration"][0, :, 0], torch.full((7,), 4.0))
+    assert torch.allclose(k["jerk"][0], torch.zeros(6, 2))
+    assert torch.allclose(k["yaw_rate"][0], 0.1 * (2 * torch.arange(1, 9) - 1))
+    assert torch.allclose(k["yaw_acceleration"][0], torch.full((7,), 0.4))
     shifted = poses.clone()
-    shifted[0, 3, 0] += 0.5  # one waypoint 0.5 m ahead: velocities +-1 m/s, accelerations 2, -4, 2 m/s^2
-    assert kinematic_l1(shifted, poses).item() == pytest.approx(2 * 1.0 + (2 + 4 + 2), abs=1e-5)
+    shifted[0, 3, 0] += 0.5  # one waypoint 0.5 m ahead: accelerations +2, -4, +2 m/s^2; jerks 4, -12, 12, -4
+    expected = (2 + 4 + 2) / 0.7 + (4 + 12 + 12 + 4) / 0.5  # in units of EC's thresholds
+    assert kinematic_l1(shifted, poses).item() == pytest.approx(expected, rel=1e-5)
+    turned = poses.clone()
+    turned[0, 3, 2] += 0.05  # 0.05 rad at one waypoint: yaw rates +-0.1, yaw accelerations 0.2, -0.4, 0.2
+    assert kinematic_l1(turned, poses).item() == pytest.approx(0.2 / 0.1 + 0.8 / 0.1, rel=1e-4)
 
 
 def test_the_kinematic_term_is_added_with_its_weight():
@@ -83,8 +89,9 @@ def test_the_kinematic_term_is_added_with_its_weight():
     batch = {"trajectory": torch.zeros(2, 8, 3), "scene_idx": torch.arange(2)}
     objective = _objective(lambda_kinematics=0.5)
     _, rec = objective.reconstruct(tok, batch, None)
-    assert rec["kinematics"].item() == pytest.approx(10.0, abs=1e-5)
-    assert objective.reconstruction_total(rec).item() == pytest.approx(0.5 + 0.5 * 10.0, abs=1e-5)
+    expected = (2 + 4 + 2) / 0.7 + (4 + 12 + 12 + 4) / 0.5
+    assert rec["kinematics"].item() == pytest.approx(expected, rel=1e-5)
+    assert objective.reconstruction_total(rec).item() == pytest.approx(0.5 + 0.5 * expected, rel=1e-5)
 
 
 def _toy_alignment(steps: int, scale_reach: float | None, lr: float = 1e-3) -> list[float]:

@@ -14,8 +14,8 @@ model:                      # the network: walt.models.tokenizer.TokenizerConfig
 lambda_rec: 1.0
 rec_loss: paper             # L_rec = E ||A_hat - A||_1 per trajectory, metres and radians (paper) | normalized:
                             # the mean error of per-waypoint standardised coordinates (walt.models.objectives)
-lambda_kinematics: 0.0      # ours, beyond the paper (0: off): + the l1 error of the reconstruction's velocities,
-                            # accelerations and yaw rates, what NAVSIM's extended comfort reacts to
+lambda_kinematics: 0.0      # ours, beyond the paper (0: off): + the l1 error of the reconstruction's accelerations,
+                            # jerks, yaw rates and yaw accelerations (EC's signals), each in units of EC's threshold
 lambda_align: 0.0           # 0.1 for walt (paper)
 align:
   hidden: 256               # projector g: z_sem -> d_w

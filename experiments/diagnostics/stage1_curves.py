@@ -5,6 +5,7 @@ the tokenizer runs below the given folders, as a PNG and a table of values at qu
         [--tag train/alpha --tag train/rec --tag train/walt] [--out experiments/results/stage1_curves]
 
 A RUN_FOLDER is a walt-train run (or sweep job) folder; its ``tb/tokenizer_walt/`` events are read.
+Several folders joined by ``:`` are one run (an interrupted run resumed in another folder).
 """
 
 from __future__ import annotations
@@ -47,8 +48,9 @@ def main() -> None:
     tags = tuple(args.tag or TAGS)
     data = {}
     for item in args.runs:
-        label, _, folder = item.partition("=")
-        data[label] = curves(Path(folder), tags, args.experiment)
+        label, _, folders = item.partition("=")
+        parts = [curves(Path(f), tags, args.experiment) for f in folders.split(":")]
+        data[label] = {t: sorted(set().union(*(p[t] for p in parts))) for t in tags}
     fig, axes = plt.subplots(1, len(tags), figsize=(4.5 * len(tags), 3.4), squeeze=False)
     for ax, tag in zip(axes[0], tags, strict=True):
         for label, c in data.items():

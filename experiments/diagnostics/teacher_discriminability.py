@@ -8,12 +8,12 @@
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 from pathlib import Path
 
 from walt.analysis.teacher import store_discriminability
 from walt.data.token_store import TokenStore
+from walt.utils.machine import describe
 
 ROWS = (
     ("mean_pairwise_cosine", "mean pairwise cosine of h"),
@@ -51,8 +51,7 @@ def main() -> None:
         f"`{store.config_hash}`, tokens {tuple(store.token_shape)}); h is a scene's mean of L2-normalised "
         f"tokens, S_ij = h_i . h_j as in L_WALT; centred: minus the {args.centre_split} split's per-position "
         f"mean first (`tokenizer.align.centre_teacher=true`).\n\n{table(result)}\n\n"
-        f"Command: `python {' '.join(sys.argv)}` on {platform.machine()} ({platform.node() and 'CPU'}, "
-        f"Python {platform.python_version()}).\n"
+        f"Command: `python {' '.join(sys.argv)}`. Machine: {describe()}.\n"
     )
     print(text)
     if args.out:

@@ -67,7 +67,8 @@ class TokenizerObjective(nn.Module):
         global_batch: int | None = None,
     ):
         """``lambda_kinematics`` > 0 (ours, beyond the paper) adds the l1 error of the reconstruction's
-        velocities, accelerations and yaw rates (``walt.models.kinematics``) to L_rec's poses."""
+        EC signals (accelerations, jerks, yaw rates, yaw accelerations; ``walt.models.kinematics``), each
+        in units of its EC threshold, to L_rec's poses."""
         super().__init__()
         if objective not in OBJECTIVES:
             raise ValueError(f"unknown Stage 1 objective {objective!r}; expected one of {OBJECTIVES}")
