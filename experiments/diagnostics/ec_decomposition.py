@@ -19,10 +19,8 @@ planner's tokenizer round trip of the human trajectories and the human are score
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -31,7 +29,7 @@ import numpy as np
 import torch
 
 from walt.analysis import ec_decomposition as ecd
-from walt.utils.machine import describe
+from walt.utils.machine import provenance
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "results" / "ec_decomposition.md"
 NOISE = {
@@ -163,17 +161,15 @@ def main(argv: list[str] | None = None) -> None:
     seconds = time.perf_counter() - started
 
     some = result["scene"]["scores"][0]
-    command = "python experiments/diagnostics/ec_decomposition.py " + shlex.join(
-        argv if argv is not None else sys.argv[1:]
-    )
-    if "WALT_HOME" in os.environ:
-        command = f"WALT_HOME={os.environ['WALT_HOME']} {command}"
     lines = [
         f"# EC decomposition of planner `{ckpt}` on `{args.split}`",
         "",
-        f"Command: `{command}`  ",
-        f"Machine: {describe()}, torch {torch.__version__}; {datetime.date.today().isoformat()}; "
-        f"{seconds:.0f} s (scorer workers: {args.workers}, torch threads: {args.threads}).",
+        *provenance(
+            "experiments/diagnostics/ec_decomposition.py",
+            argv if argv is not None else sys.argv[1:],
+            seconds,
+            **{"scorer workers": args.workers, "torch threads": args.threads},
+        ),
         "",
         f"- planner: `{ckpt}`"
         + (f" (planner entry {manifest.get('hash')}, target {manifest['config'].get('target')})" if manifest else "")

@@ -16,10 +16,8 @@ The human is scored in the same run. Logic: ``walt.analysis.ceiling``.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -29,7 +27,7 @@ import torch
 from walt.analysis.ceiling import HUMAN, latent_ceiling
 from walt.eval.score import TABLE_COLUMNS
 from walt.models.tokenizer import load_tokenizer
-from walt.utils.machine import describe
+from walt.utils.machine import provenance
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "results" / "latent_ceiling.md"
 EXPORT = "tokenizer.pt"
@@ -143,17 +141,15 @@ def main(argv: list[str] | None = None) -> None:
     seconds = time.perf_counter() - started
 
     human = results[HUMAN].summary
-    command = "python experiments/diagnostics/latent_ceiling.py " + shlex.join(
-        argv if argv is not None else sys.argv[1:]
-    )
-    if "WALT_HOME" in os.environ:
-        command = f"WALT_HOME={os.environ['WALT_HOME']} {command}"
     lines = [
         f"# The latent ceiling on `{args.split}`: {human['scenes']} scenes, {human['v2_ec_scenes']} with an EC pair",
         "",
-        f"Command: `{command}`  ",
-        f"Machine: {describe()}, torch {torch.__version__}; {datetime.date.today().isoformat()}; "
-        f"{seconds:.0f} s (scorer workers: {args.workers}, torch threads: {args.threads}).",
+        *provenance(
+            "experiments/diagnostics/latent_ceiling.py",
+            argv if argv is not None else sys.argv[1:],
+            seconds,
+            **{"scorer workers": args.workers, "torch threads": args.threads},
+        ),
         "",
         "Each tokenizer's row: the logged human trajectory of every scene encoded (z_A = [z_sem; z_rec], no "
         "semantic masking) and decoded, scored as a plan by the eval stage's scorer "
