@@ -22,7 +22,9 @@ for noise in log zero; do
     $train -m seed=$seeds experiment=$e experiment_name=${e}_${noise}_noise plan.noise=$noise
   done
 done
-#    the kinematic reconstruction term (every variant with a tokenizer; repa's is jepa's).
+#    the kinematic reconstruction term (every variant with a tokenizer; repa's is jepa's), at the weight
+#    that makes a lone xy error at one waypoint cost as much in it as in L_rec (it costs 151x its size
+#    there: EC's thresholds at dt = 0.5 s); weight 1 let it swamp L_rec (val ADE 0.89 m, walt seed 0).
 for e in walt ae jepa; do
-  $train -m seed=$seeds experiment=$e experiment_name=${e}_kinematics tokenizer.lambda_kinematics=1.0
+  $train -m seed=$seeds experiment=$e experiment_name=${e}_kinematics tokenizer.lambda_kinematics=0.0066
 done
