@@ -131,9 +131,9 @@ def group_order(logs: np.ndarray, group_size: int, seed: int, epoch: int) -> np.
     )
     chunk = (position + offsets[run]) // group_size  # group inside its log
     group = np.cumsum(np.r_[True, (run[1:] != run[:-1]) | (chunk[1:] != chunk[:-1])]) - 1  # (N,) global group id
-    rank = np.empty(group[-1] + 1, dtype=np.int64)
-    rank[keyed_permutation(seed, len(rank), "group_epoch", epoch)] = np.arange(len(rank))
-    return np.lexsort((np.arange(n), rank[group])).astype(np.int64)
+    place = np.empty(group[-1] + 1, dtype=np.int64)  # each group's place in this epoch's order
+    place[keyed_permutation(seed, len(place), "group_epoch", epoch)] = np.arange(len(place))
+    return np.lexsort((np.arange(n), place[group])).astype(np.int64)
 
 
 class ResumableLoader(DataLoader):
