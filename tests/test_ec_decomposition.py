@@ -23,16 +23,22 @@ from walt.tasks.planner import plan_split as stage_plan_split
 SHAPE = (2, 32)
 
 
-def test_log_noise_is_shared_within_a_log_and_differs_across_logs_and_seeds():
-    logs = torch.tensor([0, 0, 0, 1, 1, 7])
-    z = ecd.log_noise(0, logs, SHAPE)
-    assert z.shape == (6, *SHAPE) and z.dtype == torch.float32
-    assert torch.equal(z[0], z[1]) and torch.equal(z[0], z[2]) and torch.equal(z[3], z[4])
-    assert not torch.allclose(z[0], z[3]) and not torch.allclose(z[3], z[5])
-    assert not torch.allclose(ecd.log_noise(1, logs, SHAPE), z)  # another sample seed, other noise
-    # the plan stage's draw with the log's index in place of the scene's
-    assert torch.equal(z, RectifiedFlow().plan_noise(0, logs, SHAPE))
-    assert abs(float(ecd.log_noise(3, torch.arange(400), SHAPE).std()) - 1.0) < 0.05  # unit normal
+def test_the_diagnostic_draws_the_plan_stages_noise_for_every_mode():
+    from types import SimpleNamespace
+
+    flow = RectifiedFlow()
+    task = SimpleNamespace(flow=flow, target=SimpleNamespace(shape=SHAPE), device="cpu")
+    batch = {"scene_idx": torch.arange(6), "log_idx": torch.tensor([0, 0, 0, 1, 1, 7])}
+    for mode in ecd.MODES:  # what plan.noise=<mode> plans from
+        index = batch["log_idx"] if mode == "log" else batch["scene_idx"]
+        assert torch.equal(ecd.start_noise(task, batch, mode, 3), flow.plan_noise(3, index, SHAPE, mode))
+    z = ecd.start_noise(task, batch, "log", 0)
+    assert torch.equal(z[0], z[2]) and torch.equal(z[3], z[4]) and not torch.allclose(z[0], z[3])
+    assert not torch.allclose(z, ecd.start_noise(task, batch, "log", 1))  # another sample seed, other noise
+    assert abs(float(ecd.start_noise(task, {"scene_idx": torch.arange(400)}, "scene", 3).std()) - 1.0) < 0.05
+    assert not ecd.start_noise(task, batch, "zero", 0).any()
+    with pytest.raises(ValueError, match="unknown noise mode"):
+        ecd.start_noise(task, batch, "clip", 0)
 
 
 def test_seed_spread_by_hand():

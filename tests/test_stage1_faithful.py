@@ -77,6 +77,11 @@ def test_kinematics_of_a_hand_computed_plan():
     shifted[0, 3, 0] += 0.5  # one waypoint 0.5 m ahead: accelerations +2, -4, +2 m/s^2; jerks 4, -12, 12, -4
     expected = (2 + 4 + 2) / 0.7 + (4 + 12 + 12 + 4) / 0.5  # in units of EC's thresholds
     assert kinematic_l1(shifted, poses).item() == pytest.approx(expected, rel=1e-5)
+    wrapped = torch.zeros(1, 8, 3)
+    wrapped[0, :, 2] = torch.tensor([3.0, 3.1, -3.1, -3.0, -2.9, -2.8, -2.7, -2.6])  # turning through +-pi
+    rate = kinematics(wrapped)["yaw_rate"][0]
+    assert torch.allclose(rate[2], torch.tensor(2 * (2 * math.pi - 6.2)), atol=1e-4)  # 0.083 rad in 0.5 s
+    assert rate.abs().max() < 6.1  # the first step, 0 -> 3.0 rad, is the largest
     turned = poses.clone()
     turned[0, 3, 2] += 0.05  # 0.05 rad at one waypoint: yaw rates +-0.1, yaw accelerations 0.2, -0.4, 0.2
     assert kinematic_l1(turned, poses).item() == pytest.approx(0.2 / 0.1 + 0.8 / 0.1, rel=1e-4)
@@ -132,6 +137,10 @@ def test_the_logit_scale_gets_a_parameter_group_of_its_own():
     assert sum(len(g["params"]) for g in groups) == len(list(align.parameters()))
     with pytest.raises(ValueError, match="scale_reach"):
         WALTAlignment(4, 4, scale_reach=1.5)
+    from walt.models.optim import param_groups
+
+    with pytest.raises(ValueError, match="not trainable parameters"):
+        param_groups(align, 0.0, own_rates={"logit_scales": 1e-3})
 
 
 def test_a_centred_teacher_has_zero_mean_and_ignores_a_constant_token():

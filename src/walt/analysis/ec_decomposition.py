@@ -23,30 +23,18 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from walt.utils.keyed_random import KeyedRandom
+from walt.experiments import PLAN_NOISE
 
-MODES = ("scene", "log", "zero")
-NOISE_STREAM = "plan_noise"  # RectifiedFlow.plan_noise's stream, keyed here by the log instead of the scene
-
-
-def log_noise(sample_seed: int, log_index: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
-    """z0 (B, *shape) keyed by (sample seed, log index): ``RectifiedFlow.plan_noise`` with the scene's
-    log index in place of its scene index, so every scene of a log starts from the same noise."""
-    return KeyedRandom(sample_seed, NOISE_STREAM).normal(0, log_index, shape)
+MODES = PLAN_NOISE  # the plan stage's plan.noise settings: scene, log, zero
 
 
 def start_noise(task, batch: Mapping, mode: str, sample_seed: int) -> torch.Tensor:
-    """The starting noise of ``batch``'s plans in one of :data:`MODES`, on the task's device."""
-    shape = tuple(task.target.shape)
-    if mode == "scene":
-        z0 = task.flow.plan_noise(sample_seed, batch["scene_idx"], shape)
-    elif mode == "log":
-        z0 = log_noise(sample_seed, batch["log_idx"], shape)
-    elif mode == "zero":
-        z0 = torch.zeros(len(batch["scene_idx"]), *shape)
-    else:
+    """The starting noise of ``batch``'s plans in one of :data:`MODES` (``RectifiedFlow.plan_noise``,
+    as ``plan.noise=<mode>`` draws it), on the task's device."""
+    if mode not in MODES:
         raise ValueError(f"unknown noise mode {mode!r}; expected one of {MODES}")
-    return z0.to(task.device)
+    index = batch["log_idx"] if mode == "log" else batch["scene_idx"]
+    return task.flow.plan_noise(sample_seed, index, tuple(task.target.shape), mode).to(task.device)
 
 
 @torch.no_grad()

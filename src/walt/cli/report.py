@@ -151,7 +151,10 @@ def report(roots: Path | list[Path], n_boot: int = 2000, seed: int = 0, baseline
         if ds[0] is None:
             lines.append(f"| {e} | 0 | (no {baseline} run of the same seed) |" + " |" * 8)
             continue
-        cells = [f"{100 * d[0]:+.2f} | [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}] | {50 * (d[2] - d[1]):.2f}" for d in ds]
+        cells = [
+            f"{100 * d[0]:+.2f} | [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}] | {50 * (d[2] - d[1]):.2f}" if d else "– |  | "
+            for d in ds  # a column without pairs (EC of runs without an EC pair): a dash
+        ]
         lines.append(f"| {e} | {ds[0][3]} | " + " | ".join(cells) + " |")
     lines += _flops_table(runs.values())
     raw, blind = by_exp.get(baseline), by_exp.get(CONTROL)

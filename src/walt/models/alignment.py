@@ -8,7 +8,8 @@ O(N^2 K M d). The symmetric cross-entropy is written for the global batch under 
 open_clip's local loss with gathered features: each rank scores its own rows against every
 rank's columns, students gathered with gradients, teachers without, labels offset by rank.
 
-Two switches go beyond the paper (both off by default):
+Two settings go beyond the paper (ours): ``scale_reach`` (0.5 by default: the paper bounds alpha
+but gives it no rate) and ``centre_teacher`` (off by default).
 
 - ``scale_reach``: the logit scale s = ln alpha gets a learning rate of its own,
   ``ln(max_scale * init_temperature) / (scale_reach * total_steps)``. Adam moves a parameter by

@@ -24,7 +24,8 @@ def kinematics(poses: torch.Tensor, dt: float = DT) -> dict[str, torch.Tensor]:
     path = torch.cat([torch.zeros_like(poses[:, :1]), poses], dim=1)  # (B, P + 1, 3)
     velocity = torch.diff(path[..., :2], dim=1) / dt
     acceleration = torch.diff(velocity, dim=1) / dt
-    yaw_rate = torch.diff(path[..., 2], dim=1) / dt
+    turn = torch.diff(path[..., 2], dim=1)
+    yaw_rate = torch.atan2(torch.sin(turn), torch.cos(turn)) / dt  # poses' yaws are wrapped to [-pi, pi)
     return {
         "velocity": velocity,
         "acceleration": acceleration,

@@ -30,8 +30,9 @@ from walt.utils.keyed_random import KeyedRandom, keyed_generator
 # L_rec's readings (REC_LOSSES). The paper writes L_rec = E_A ||A_hat - A||_1: the l1 norm of a
 # trajectory's error, its P x 3 entries in their own units (metres, radians), averaged over
 # trajectories ("paper", the default: the norm is of A, which the paper gives in metres and radians).
-# "normalized" is the mean absolute error of the coordinates standardised per waypoint and channel: a
-# 24x smaller scale, and 1 cm of lateral error at 0.5 s weighs as much as metres at 4 s.
+# "normalized" is the mean absolute error of the coordinates standardised per waypoint and channel:
+# smaller by 24 entries times their spread (40-68x on the embedded default), and 1 cm of lateral
+# error at 0.5 s weighs as much as metres at 4 s.
 
 
 @dataclass

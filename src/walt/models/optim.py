@@ -73,6 +73,8 @@ def param_groups(
             continue
         exempt = not decay_vectors and (p.ndim < 2 or name in skip)
         (no_decay if exempt else decay).append(p)
+    if unknown := sorted(set(own_rates) - {n for n, p in module.named_parameters() if p.requires_grad}):
+        raise ValueError(f"learning rates of their own for {unknown}, which are not trainable parameters")
     groups = [{"params": decay, "weight_decay": weight_decay}]
     return groups + ([{"params": no_decay, "weight_decay": 0.0}] if no_decay else []) + own
 
