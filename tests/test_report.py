@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
 
@@ -21,8 +21,9 @@ class FakeRun:
             w.writerows(rows)
         self.scenes = path
 
-    def entry(self, stage: str):
-        return SimpleNamespace(scenes=self.scenes)
+    def scene_rows(self):
+        with open(self.scenes, newline="") as f:
+            return {row["token"]: row for row in csv.DictReader(f)}
 
 
 def test_paired_differences_skip_scenes_without_a_value_and_pair_by_seed_and_scene(tmp_path):
@@ -41,3 +42,58 @@ def test_paired_differences_skip_scenes_without_a_value_and_pair_by_seed_and_sce
     assert ec[1] == ec[2] == pytest.approx(-1.0)  # one pair: no spread
     assert paired_difference(runs, "raw", "v1_pdms", 200, 0, baseline="walt")[0] == pytest.approx(-1 / 3)
     assert paired_difference(runs, "walt", "v1_pdms", 200, 0, baseline="ae") is None
+
+
+def _store_run(tmp_path: Path, experiment: str, seed: int, rows: list[tuple]) -> Path:
+    """A run folder with a results.json whose eval entry (with its scenes.csv) lies in a store."""
+    from walt.eval.score import TABLE_COLUMNS
+    from walt.stages.store import StageStore
+
+    store = StageStore(tmp_path / "store")
+
+    def make(work: Path) -> None:  # EPDMS: PDMS again
+        with open(work / "scenes.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(("token", "log_name", "v1_pdms", "v2_epdms", "v2_ec"))
+            w.writerows((t, log, p, p, ec) for t, log, p, ec in rows)
+
+    entry = store.entry("eval", {"run": experiment, "seed": seed}, {}).ensure(make)
+    data = {
+        "schema": 1,
+        "experiment": experiment,
+        "seeds": {"seed": seed, "world": 0, "world_model": 0},
+        "stage_hashes": {"eval": entry.hash},
+        "pdms": {c: 0.5 for c in TABLE_COLUMNS["v1"]},
+        "epdms": {c: 0.5 for c in TABLE_COLUMNS["v2"]},
+        "eval": {"split": "test", "scenes": len(rows)},
+        "config": {"paths": {"store": str(store.root)}},
+    }
+    run = tmp_path / "sweep" / f"{experiment}_{seed}"
+    run.mkdir(parents=True)
+    (run / "results.json").write_text(json.dumps(data))
+    return run
+
+
+def test_an_archived_sweep_reports_the_same_without_its_store(tmp_path):
+    import shutil
+
+    from walt.cli.report import main, report
+    from walt.stages.results import read_results
+
+    base = [("a", "log0", 0.5, ""), ("b", "log0", 1.0, 1.0), ("c", "log1", 0.0, 0.0)]
+    variant = [("a", "log0", 1.0, 1.0), ("b", "log0", 1.0, 0.0), ("c", "log1", 0.5, "")]
+    for seed in (0, 1):
+        _store_run(tmp_path, "raw", seed, base)
+        _store_run(tmp_path, "walt", seed, variant)
+    before = report(tmp_path / "sweep", n_boot=200)
+    rows = {(r.experiment, r.seed): r.scene_rows() for r in read_results(tmp_path / "sweep")}
+    main([str(tmp_path / "sweep"), "--archive", str(tmp_path / "archive"), "--bootstrap", "200"])
+    assert (tmp_path / "archive" / "walt" / "seed1" / "scenes.csv.gz").is_file()
+    first = (tmp_path / "archive" / "walt" / "seed1" / "scenes.csv.gz").read_bytes()
+    shutil.rmtree(tmp_path / "store")
+    shutil.rmtree(tmp_path / "sweep")
+    archived = read_results(tmp_path / "archive")
+    assert {(r.experiment, r.seed): r.scene_rows() for r in archived} == rows
+    assert report(tmp_path / "archive", n_boot=200).split("\n", 1)[1] == before.split("\n", 1)[1]  # title: the root
+    again = archived[-1].archive(tmp_path / "again")  # an archived run archives to the same bytes
+    assert (again / "scenes.csv.gz").read_bytes() == first

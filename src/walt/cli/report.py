@@ -7,13 +7,16 @@ with a 95% interval from a bootstrap that resamples whole logs, and the interval
 smallest difference this design can tell from zero; the human and constant-velocity rows; the
 FLOPs table. A variant is a run's ``experiment_name`` (a sweep of a switch can name its runs, e.g.
 ``experiment_name=walt_centred``). Printed and written to ``<first dir>/report.md`` (or ``--out``).
+
+``--archive DIR`` also copies each reported run's ``results.json`` and per-scene scores to
+``DIR/<experiment>/seed<seed>/`` (``RunResult.archive``): a folder that this command reads like a sweep,
+without the store, e.g. to commit a study's scores and report them later beside new seeds.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
 from collections import defaultdict
 from pathlib import Path
 
@@ -48,11 +51,6 @@ def _fmt(values: list[float]) -> str:
     return f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else f"{v.mean():.1f}"
 
 
-def _scenes(run: RunResult) -> dict[str, dict]:
-    with open(run.entry("eval").scenes) as f:
-        return {row["token"]: row for row in csv.DictReader(f)}
-
-
 def paired_difference(
     runs: dict[tuple[str, int], dict], variant: str, column: str, n_boot: int, seed: int, baseline: str = BASELINE
 ) -> tuple[float, float, float, int] | None:
@@ -61,7 +59,7 @@ def paired_difference(
     diffs, logs = [], []
     seeds = sorted(s for (e, s) in runs if e == variant and (baseline, s) in runs)
     for s in seeds:
-        a, b = _scenes(runs[(variant, s)]), _scenes(runs[(baseline, s)])
+        a, b = runs[(variant, s)].scene_rows(), runs[(baseline, s)].scene_rows()
         for token, row in a.items():
             if token in b and row[column] != "" and b[token][column] != "":
                 diffs.append(float(row[column]) - float(b[token][column]))
@@ -178,8 +176,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--bootstrap", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--baseline", default=BASELINE, help=f"the variant differences are taken to ({BASELINE})")
+    parser.add_argument("--archive", help="also copy each reported run's results.json and scenes.csv.gz here")
     args = parser.parse_args(argv)
     roots = [Path(r) for r in args.roots]
+    if args.archive:
+        for run in _latest_per_key(find_results(*roots)).values():
+            print(f"archived {run.path} -> {run.archive(args.archive)}")
     text = report(roots, args.bootstrap, args.seed, args.baseline)
     out = Path(args.out) if args.out else roots[0] / "report.md"
     from walt.utils.io import atomic_write_text

@@ -6,7 +6,9 @@
 
 from __future__ import annotations
 
+import gzip
 import json
+import shutil
 from importlib.metadata import PackageNotFoundError
 from importlib.metadata import version as package_version
 from pathlib import Path
@@ -17,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from walt.stages.store import StageEntry, StageStore
 
 SCHEMA = 1  # results.json's "schema"; bump when a key changes meaning
+ARCHIVED_SCENES = "scenes.csv.gz"  # beside an archived results.json: its eval entry's scenes.csv
 PACKAGES = ("walt", "torch", "lightning", "hydra-core", "omegaconf", "torchmetrics", "numpy", "scipy", "shapely")
 
 
@@ -139,6 +142,40 @@ class RunResult(dict):
         if not self.has(stage):
             raise KeyError(f"{self.path}: the run has no {stage} stage (stages: {', '.join(self['stage_hashes'])})")
         return self.store.existing(stage, self["stage_hashes"][stage])
+
+    @property
+    def scenes(self) -> Path:
+        """The run's per-scene scores: ``scenes.csv.gz`` beside an archived ``results.json``, else its
+        eval entry's ``scenes.csv`` in the store."""
+        archived = self.path.parent / ARCHIVED_SCENES
+        return archived if archived.is_file() else self.entry("eval").scenes
+
+    def scene_rows(self) -> dict[str, dict[str, str]]:
+        """``scenes`` as ``{scene token: row}`` (every column a string; an empty one has no value)."""
+        import csv
+
+        path = self.scenes
+        with gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="") as f:
+            return {row["token"]: row for row in csv.DictReader(f)}
+
+    def archive(self, dest: str | Path) -> Path:
+        """Copy what ``walt-report`` reads of this run to ``dest/<experiment>/seed<seed>/``: its
+        ``results.json`` and its per-scene scores as ``scenes.csv.gz``, so a sweep's scores outlive
+        its store (commit them, share them, report them beside new sweeps). Returns that folder."""
+        from walt.utils.io import atomic_open, atomic_write_json
+
+        out = Path(dest) / str(self.experiment) / f"seed{self.seed}"
+        out.mkdir(parents=True, exist_ok=True)
+        source = self.scenes
+        with atomic_open(out / ARCHIVED_SCENES, "wb") as raw:
+            if source.suffix == ".gz":
+                with open(source, "rb") as f:
+                    shutil.copyfileobj(f, raw)
+            else:  # mtime 0: the same scores give the same bytes
+                with open(source, "rb") as f, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as z:
+                    shutil.copyfileobj(f, z)
+        atomic_write_json(out / "results.json", dict(self))
+        return out
 
     @property
     def scored(self) -> bool:
