@@ -356,3 +356,14 @@ def test_navsim_logs_take_the_external_world_models_token_store(tmp_path):
         check(_compose(tmp_path, ["data=navsim", "experiment=walt"]))
     with pytest.raises(ConfigError, match="stage planner needs world-model tokens"):
         check(_compose(tmp_path, ["data=navsim", "experiment=raw", "stage=planner"]))
+
+
+def test_a_teacher_of_shuffled_tokens_is_another_walt_tokenizer(tmp_path):
+    """``data.shuffle_tokens`` changes what a walt Stage 1 aligns to, so it is in its key; ae reads no tokens."""
+    from walt.stages.tokenizer import tokenizer_key
+
+    def key(experiment, shuffle):
+        return tokenizer_key(_compose(tmp_path, [f"experiment={experiment}", f"data.shuffle_tokens={shuffle}"]))[0]
+
+    assert key("walt", "true") != key("walt", "false")
+    assert key("ae", "true") == key("ae", "false")

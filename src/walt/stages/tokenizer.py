@@ -42,8 +42,12 @@ def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
         "data": training_data_key(cfg),
     }
     inputs = {}
-    if objective == "walt":
-        key |= {"lambda_align": t.lambda_align, "align": plain(t.align)}
+    if objective == "walt":  # the only objective that reads tokens, so the only one blind ones change
+        key |= {
+            "lambda_align": t.lambda_align,
+            "align": plain(t.align),
+            "data": training_data_key(cfg, "shuffle_tokens"),
+        }
         inputs |= token_inputs(cfg, TRAINING_SPLITS)
     if objective == "jepa":
         key["jepa"] = plain(t.jepa)
