@@ -2,29 +2,55 @@
 # The latent-interface study on the embedded default (experiments/results/latent_interface.md), in
 # resumable pieces: every stage lands in the stage store, so rerunning this script after an
 # interruption continues where it stopped (finished stages are reused). Seed 0 of every experiment
-# comes first. Then:  walt-report <the sweep folders under walt-outputs/logs/all/multiruns/>
+# comes first. Each step is one sweep in a folder of its own under <logs>/latent_interface/; the
+# last lines report them and archive their scores (walt-report --archive) beside this study's tables.
 #
-#   bash experiments/grid/latent_interface.sh            # WALT_HOME selects the store (default ./walt-outputs)
+#   bash experiments/grid/latent_interface.sh    # WALT_HOME selects the store (default ./walt-outputs)
+#   STEPS="ablation noise" bash ...              # only some steps (ablation centred noise kinematics)
+#
+# The steps are independent sweeps over one store (its entries are locked while built), so two
+# shells may run different steps, or the same step over different experiments, at the same time.
 set -euo pipefail
 train=${WALT_TRAIN:-walt-train}
+report=${WALT_REPORT:-walt-report}
 seeds=${SEEDS:-0,1,2}
+steps=${STEPS:-ablation centred noise kinematics}
+logs=${WALT_HOME:-walt-outputs}/logs/latent_interface
+archive=${ARCHIVE:-experiments/results/latent_interface/runs}
+sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" "$@"; }
+has() { [[ " $steps " == *" $1 "* ]]; }
 
 # 1. The ablation at the paper-faithful defaults: six experiments x three seeds.
-$train -m seed=$seeds experiment=walt,ae,raw,jepa,repa,blind
+has ablation && sweep ablation seed=$seeds experiment=walt,ae,raw,jepa,repa,blind
 
 # 2. Beyond the paper, each a switch (ours), its runs named by experiment_name (which only names them):
 #    the centred teacher (walt only: the other objectives have no teacher);
-$train -m seed=$seeds experiment=walt experiment_name=walt_centred tokenizer.align.centre_teacher=true
+has centred && sweep centred seed=$seeds experiment=walt experiment_name=walt_centred tokenizer.align.centre_teacher=true
 #    plans whose starting noise is shared by the scenes of a log, or zero (every variant; these replan
 #    and rescore the planners of step 1; report them against raw_log_noise / raw_zero_noise);
-for noise in log zero; do
-  for e in raw ae jepa repa walt blind; do
-    $train -m seed=$seeds experiment=$e experiment_name=${e}_${noise}_noise plan.noise=$noise
+if has noise; then
+  for noise in log zero; do
+    for e in raw ae jepa repa walt blind; do
+      sweep noise_$noise/$e seed=$seeds experiment=$e experiment_name=${e}_${noise}_noise plan.noise=$noise
+    done
   done
-done
+fi
 #    the kinematic reconstruction term (every variant with a tokenizer; repa's is jepa's), at the weight
 #    that makes a lone xy error at one waypoint cost as much in it as in L_rec (it costs 151x its size
 #    there: EC's thresholds at dt = 0.5 s); weight 1 let it swamp L_rec (val ADE 0.89 m, walt seed 0).
-for e in walt ae jepa; do
-  $train -m seed=$seeds experiment=$e experiment_name=${e}_kinematics tokenizer.lambda_kinematics=0.0066
+if has kinematics; then
+  for e in walt ae jepa; do
+    sweep kinematics/$e seed=$seeds experiment=$e experiment_name=${e}_kinematics tokenizer.lambda_kinematics=0.0066
+  done
+fi
+
+# 3. The tables (each against its own baseline) and the scores, archived out of the store.
+ablation=$logs/ablation
+[[ -d $ablation ]] && $report $ablation --out $logs/report_ablation.md --archive $archive
+[[ -d $logs/centred ]] && $report $ablation $logs/centred --baseline walt --out $logs/report_centred.md --archive $archive
+for noise in log zero; do
+  [[ -d $logs/noise_$noise ]] && $report $logs/noise_$noise --baseline raw_${noise}_noise \
+    --out $logs/report_noise_$noise.md --archive $archive
 done
+[[ -d $logs/kinematics ]] && $report $ablation $logs/kinematics --out $logs/report_kinematics.md --archive $archive
+true
