@@ -11,6 +11,7 @@
 # The steps are independent sweeps over one store (its entries are locked while built), so two
 # shells may run different steps, or the same step over different experiments, at the same time.
 set -euo pipefail
+export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}  # jobs that share cores: no OpenMP spin-waiting
 train=${WALT_TRAIN:-walt-train}
 report=${WALT_REPORT:-walt-report}
 seeds=${SEEDS:-0,1,2}
