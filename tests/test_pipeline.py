@@ -104,7 +104,9 @@ def test_a_sweep_and_walt_report(root):
     assert out.returncode == 0, out.stderr[-3000:]
     text = (sweep / "report.md").read_text()
     assert "Table 3" in text and "Table 2" in text and "| raw | 2 |" in text and "| blind | 2 |" in text
-    assert "| human |" in text and "Paired difference to raw" in text and "| blind | 2 | " in text.split("Paired")[1]
+    assert (
+        "| human |" in text and "Paired difference to raw" in text and "| blind | raw | 2 | " in text.split("Paired")[1]
+    )
     assert "Δ EC" in text and "half-width" in text
     out = subprocess.run(  # the same runs against another baseline, from two roots
         [REPORT, str(sweep), str(root / "nothing-here"), "--baseline", "blind", "--out", str(root / "b.md")],
@@ -114,7 +116,7 @@ def test_a_sweep_and_walt_report(root):
     )
     assert out.returncode == 0, out.stderr[-3000:]
     paired = (root / "b.md").read_text().split("Paired difference to blind")[1]
-    assert "| raw | 2 | " in paired and "| blind |" not in paired.split("## FLOPs")[0]
+    assert "| raw | blind | 2 | " in paired and "\n| blind |" not in paired.split("## FLOPs")[0]
 
 
 def _cfg(root: Path, *overrides: str):

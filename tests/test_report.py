@@ -97,3 +97,20 @@ def test_an_archived_sweep_reports_the_same_without_its_store(tmp_path):
     assert report(tmp_path / "archive", n_boot=200).split("\n", 1)[1] == before.split("\n", 1)[1]  # title: the root
     again = archived[-1].archive(tmp_path / "again")  # an archived run archives to the same bytes
     assert (again / "scenes.csv.gz").read_bytes() == first
+
+
+def test_a_switch_is_paired_with_each_variant_without_it(tmp_path):
+    from walt.cli.report import report
+
+    base = [("a", "log0", 0.5, ""), ("b", "log0", 1.0, 1.0), ("c", "log1", 0.0, 0.0)]
+    variant = [("a", "log0", 1.0, 1.0), ("b", "log0", 1.0, 0.0), ("c", "log1", 0.5, "")]
+    switched = [("a", "log0", 1.0, 1.0), ("b", "log0", 1.0, 1.0), ("c", "log1", 1.0, "")]
+    for seed in (0, 1):
+        _store_run(tmp_path, "raw", seed, base)
+        _store_run(tmp_path, "walt", seed, variant)
+        _store_run(tmp_path, "walt_z", seed, switched)
+    text = report(tmp_path / "sweep", n_boot=200, switch="_z")
+    # walt_z - walt: PDMS (0 + 0 + 0.5) / 3 per seed; EC (0 + 1) / 2, one log; raw has no _z run: no row
+    assert "| walt_z | walt | 2 | +16.67 |" in text
+    assert "| +50.00 | [+50.00, +50.00] | 0.00 |" in text.split("with the switch")[1]
+    assert "| raw_z |" not in text and "| walt | raw | 2 | +33.33 |" in text  # and the table to raw as before

@@ -4,7 +4,8 @@ Table 3 (NAVSIM v1.1: NC, DAC, EP, TTC, C, PDMS) and Table 2 (v2.2: NC, DAC, DDC
 LK, HC, EC, EPDMS) as mean ± std over seeds with the number of seeds; each variant's paired
 difference (PDMS, EPDMS, EC) to the baseline (``raw``, or ``--baseline``; same seed, same scene)
 with a 95% interval from a bootstrap that resamples whole logs, and the interval's half-width: the
-smallest difference this design can tell from zero; the human and constant-velocity rows; the
+smallest difference this design can tell from zero (``--switch SUFFIX`` adds each ``<variant><SUFFIX>``
+paired with ``<variant>``: a switch's effect on every variant); the human and constant-velocity rows; the
 FLOPs table. A variant is a run's ``experiment_name`` (a sweep of a switch can name its runs, e.g.
 ``experiment_name=walt_centred``). Printed and written to ``<first dir>/report.md`` (or ``--out``).
 
@@ -105,7 +106,36 @@ def _flops_table(runs) -> list[str]:
     return lines
 
 
-def report(roots: Path | list[Path], n_boot: int = 2000, seed: int = 0, baseline: str = BASELINE) -> str:
+def _difference_table(runs, title: str, pairs: list[tuple[str, str]], n_boot: int, seed: int) -> list[str]:
+    """One row per (variant, baseline) pair: mean paired Δ PDMS, EPDMS, EC with 95% interval and half-width."""
+    lines = [
+        f"## {title}",
+        "",
+        f"Mean over (seed, scene) pairs, in points; 95% interval from a bootstrap over logs ({n_boot} resamples); "
+        "± is the interval's half-width, the smallest difference this design tells from zero "
+        "(a difference well inside it is not evidence either way).",
+        "",
+        "| variant | to | seeds | Δ PDMS | 95% CI | ± | Δ EPDMS | 95% CI | ± | Δ EC | 95% CI | ± |",
+        "|---|---|---:|---:|---|---:|---:|---|---:|---:|---|---:|",
+    ]
+    for e, base in pairs:
+        ds = [paired_difference(runs, e, c, n_boot, seed, base) for c in ("v1_pdms", "v2_epdms", "v2_ec")]
+        if ds[0] is None:
+            lines.append(f"| {e} | {base} | 0 | (no {base} run of the same seed) |" + " |" * 8)
+            continue
+        cells = [
+            f"{100 * d[0]:+.2f} | [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}] | {50 * (d[2] - d[1]):.2f}" if d else "– |  | "
+            for d in ds  # a column without pairs (EC of runs without an EC pair): a dash
+        ]
+        lines.append(f"| {e} | {base} | {ds[0][3]} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def report(
+    roots: Path | list[Path], n_boot: int = 2000, seed: int = 0, baseline: str = BASELINE, switch: str | None = None
+) -> str:
+    """The tables as markdown. ``switch``: a suffix of experiment names (e.g. ``_zero_noise``); each
+    variant ``<e><switch>`` found is also paired with ``<e>``, the effect of the switch per variant."""
     roots = [roots] if isinstance(roots, Path) else list(roots)
     runs = _latest_per_key(find_results(*roots))
     found = {e for e, _ in runs}
@@ -132,28 +162,12 @@ def report(roots: Path | list[Path], n_boot: int = 2000, seed: int = 0, baseline
             if scores:
                 lines.append(f"| {base} | – | " + " | ".join(f"{100 * scores[k]:.1f}" for k in cols) + " |")
         lines.append("")
-    lines += [
-        f"## Paired difference to {baseline} (same seed, same scene)",
-        "",
-        f"Mean over (seed, scene) pairs, in points; 95% interval from a bootstrap over logs ({n_boot} resamples); "
-        "± is the interval's half-width, the smallest difference this design tells from zero "
-        "(a difference well inside it is not evidence either way).",
-        "",
-        "| variant | seeds | Δ PDMS | 95% CI | ± | Δ EPDMS | 95% CI | ± | Δ EC | 95% CI | ± |",
-        "|---|---:|---:|---|---:|---:|---|---:|---:|---|---:|",
-    ]
-    for e in experiments:
-        if e == baseline:
-            continue
-        ds = [paired_difference(runs, e, c, n_boot, seed, baseline) for c in ("v1_pdms", "v2_epdms", "v2_ec")]
-        if ds[0] is None:
-            lines.append(f"| {e} | 0 | (no {baseline} run of the same seed) |" + " |" * 8)
-            continue
-        cells = [
-            f"{100 * d[0]:+.2f} | [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}] | {50 * (d[2] - d[1]):.2f}" if d else "– |  | "
-            for d in ds  # a column without pairs (EC of runs without an EC pair): a dash
-        ]
-        lines.append(f"| {e} | {ds[0][3]} | " + " | ".join(cells) + " |")
+    pairs = [(e, baseline) for e in experiments if e != baseline]
+    lines += _difference_table(runs, f"Paired difference to {baseline} (same seed, same scene)", pairs, n_boot, seed)
+    if switch:
+        pairs = [(e + switch, e) for e in experiments if e + switch in found]
+        title = f"Paired difference of each variant with the switch `{switch}` to the variant without it"
+        lines += _difference_table(runs, title, pairs, n_boot, seed)
     lines += _flops_table(runs.values())
     raw, blind = by_exp.get(baseline), by_exp.get(CONTROL)
     if raw and blind:
@@ -176,13 +190,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--bootstrap", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--baseline", default=BASELINE, help=f"the variant differences are taken to ({BASELINE})")
+    parser.add_argument(
+        "--switch", help="also pair each variant <e><SWITCH> with <e>, e.g. --switch _zero_noise (runs named so)"
+    )
     parser.add_argument("--archive", help="also copy each reported run's results.json and scenes.csv.gz here")
     args = parser.parse_args(argv)
     roots = [Path(r) for r in args.roots]
     if args.archive:
         for run in _latest_per_key(find_results(*roots)).values():
             print(f"archived {run.path} -> {run.archive(args.archive)}")
-    text = report(roots, args.bootstrap, args.seed, args.baseline)
+    text = report(roots, args.bootstrap, args.seed, args.baseline, args.switch)
     out = Path(args.out) if args.out else roots[0] / "report.md"
     from walt.utils.io import atomic_write_text
 
