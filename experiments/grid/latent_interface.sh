@@ -45,13 +45,16 @@ if has kinematics; then
   done
 fi
 
-# 3. The tables (each against its own baseline) and the scores, archived out of the store.
+# 3. The tables and the scores, archived out of the store. Each switch: its effect on every variant
+#    (--switch: <e><suffix> paired with <e>), and for the noise the variants against raw under it.
 ablation=$logs/ablation
 [[ -d $ablation ]] && $report $ablation --out $logs/report_ablation.md --archive $archive
-[[ -d $logs/centred ]] && $report $ablation $logs/centred --baseline walt --out $logs/report_centred.md --archive $archive
+[[ -d $logs/centred ]] && $report $ablation $logs/centred --switch _centred --out $logs/report_centred.md --archive $archive
 for noise in log zero; do
-  [[ -d $logs/noise_$noise ]] && $report $logs/noise_$noise --baseline raw_${noise}_noise \
-    --out $logs/report_noise_$noise.md --archive $archive
+  if [[ -d $logs/noise_$noise ]]; then
+    $report $ablation $logs/noise_$noise --switch _${noise}_noise --out $logs/report_noise_$noise.md --archive $archive
+    $report $logs/noise_$noise --baseline raw_${noise}_noise --out $logs/report_noise_${noise}_to_raw.md
+  fi
 done
-[[ -d $logs/kinematics ]] && $report $ablation $logs/kinematics --out $logs/report_kinematics.md --archive $archive
+[[ -d $logs/kinematics ]] && $report $ablation $logs/kinematics --switch _kinematics --out $logs/report_kinematics.md --archive $archive
 true
