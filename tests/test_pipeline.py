@@ -165,6 +165,42 @@ def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
 
 
 @pytest.mark.slow
+def test_an_interrupted_tokenizer_resumes_to_the_same_weights(root, tmp_path):
+    """Stage 1 of walt (batches of same-log groups, the logit scale's own learning rate, masked z_sem):
+    a run stopped after its first epoch and resumed from its checkpoint ends with the straight run's weights."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from walt.stages.tokenizer import build_task
+
+    walt_train(root, "experiment=raw", "eval.progress=false")  # the tiny world and tokens
+    cfg = _cfg(root, "experiment=walt")
+    dm = instantiate(cfg.data, batch_size=16, group_size=4, progress=False)
+    dm.setup()
+
+    def fit(dirpath: Path, callbacks=(), ckpt=None):
+        torch.manual_seed(0)
+        task = build_task(cfg, tuple(dm.token_source.token_shape))
+        trainer = L.Trainer(
+            accelerator="cpu",
+            max_epochs=3,
+            logger=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            num_sanity_val_steps=0,
+            limit_val_batches=0,
+            callbacks=[ModelCheckpoint(dirpath=dirpath, save_last=True, save_top_k=0), *callbacks],
+        )
+        trainer.fit(task, dm, ckpt_path=ckpt)
+        return task
+
+    straight = fit(tmp_path / "a")
+    fit(tmp_path / "b", [StopAfterFirstEpoch()])
+    resumed = fit(tmp_path / "b", ckpt=str(tmp_path / "b" / "last.ckpt"))
+    for (name, p), q in zip(straight.named_parameters(), resumed.parameters(), strict=True):
+        assert torch.allclose(p, q, atol=1e-6), name
+
+
+@pytest.mark.slow
 def test_two_ddp_ranks_give_the_stage_1_losses_of_one(root, tmp_path):
     """The same global batches and keyed draws: a 2-rank ddp_spawn tokenizer logs the 1-rank losses."""
     walt_train(root, "experiment=walt", "stage=tokenizer")
