@@ -129,21 +129,14 @@ class StopAfterFirstEpoch(L.Callback):
         trainer.should_stop = True  # after the epoch's checkpoint, like a job killed at that boundary
 
 
-@pytest.mark.slow
-def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
-    """Checkpoints carry optimiser, scheduler and loop state; the draws are keyed, so no RNG state is needed."""
+def _straight_and_resumed(build, dm, tmp_path: Path):
+    """The task ``build()`` makes, fitted 3 epochs straight, and fitted 1 epoch, stopped, then resumed
+    from that checkpoint to 3 epochs."""
     from lightning.pytorch.callbacks import ModelCheckpoint
-
-    from walt.stages.planner import build_planner
-
-    walt_train(root, "experiment=raw", "eval.progress=false")  # the tiny world and tokens
-    cfg = _cfg(root, "experiment=raw")
-    dm = instantiate(cfg.data, batch_size=16, progress=False)
-    dm.setup()
 
     def fit(dirpath: Path, callbacks=(), ckpt=None):
         torch.manual_seed(0)
-        task = build_planner(cfg, dm.token_source.token_shape[-1], dm.token_source.grid, None)
+        task = build()
         trainer = L.Trainer(
             accelerator="cpu",
             max_epochs=3,
@@ -159,7 +152,20 @@ def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
 
     straight = fit(tmp_path / "a")
     fit(tmp_path / "b", [StopAfterFirstEpoch()])
-    resumed = fit(tmp_path / "b", ckpt=str(tmp_path / "b" / "last.ckpt"))
+    return straight, fit(tmp_path / "b", ckpt=str(tmp_path / "b" / "last.ckpt"))
+
+
+@pytest.mark.slow
+def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
+    """Checkpoints carry optimiser, scheduler and loop state; the draws are keyed, so no RNG state is needed."""
+    from walt.stages.planner import build_planner
+
+    walt_train(root, "experiment=raw", "eval.progress=false")  # the tiny world and tokens
+    cfg = _cfg(root, "experiment=raw")
+    dm = instantiate(cfg.data, batch_size=16, progress=False)
+    dm.setup()
+    build = lambda: build_planner(cfg, dm.token_source.token_shape[-1], dm.token_source.grid, None)  # noqa: E731
+    straight, resumed = _straight_and_resumed(build, dm, tmp_path)
     for (name, p), q in zip(straight.net.named_parameters(), resumed.net.parameters(), strict=True):
         assert torch.allclose(p, q, atol=1e-6), name
 
@@ -168,34 +174,13 @@ def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
 def test_an_interrupted_tokenizer_resumes_to_the_same_weights(root, tmp_path):
     """Stage 1 of walt (batches of same-log groups, the logit scale's own learning rate, masked z_sem):
     a run stopped after its first epoch and resumed from its checkpoint ends with the straight run's weights."""
-    from lightning.pytorch.callbacks import ModelCheckpoint
-
     from walt.stages.tokenizer import build_task
 
     walt_train(root, "experiment=raw", "eval.progress=false")  # the tiny world and tokens
     cfg = _cfg(root, "experiment=walt")
     dm = instantiate(cfg.data, batch_size=16, group_size=4, progress=False)
     dm.setup()
-
-    def fit(dirpath: Path, callbacks=(), ckpt=None):
-        torch.manual_seed(0)
-        task = build_task(cfg, tuple(dm.token_source.token_shape))
-        trainer = L.Trainer(
-            accelerator="cpu",
-            max_epochs=3,
-            logger=False,
-            enable_progress_bar=False,
-            enable_model_summary=False,
-            num_sanity_val_steps=0,
-            limit_val_batches=0,
-            callbacks=[ModelCheckpoint(dirpath=dirpath, save_last=True, save_top_k=0), *callbacks],
-        )
-        trainer.fit(task, dm, ckpt_path=ckpt)
-        return task
-
-    straight = fit(tmp_path / "a")
-    fit(tmp_path / "b", [StopAfterFirstEpoch()])
-    resumed = fit(tmp_path / "b", ckpt=str(tmp_path / "b" / "last.ckpt"))
+    straight, resumed = _straight_and_resumed(lambda: build_task(cfg, tuple(dm.token_source.token_shape)), dm, tmp_path)
     for (name, p), q in zip(straight.named_parameters(), resumed.parameters(), strict=True):
         assert torch.allclose(p, q, atol=1e-6), name
 
