@@ -3,14 +3,20 @@ the tokenizer runs below the given folders, as a PNG and a table of values at qu
 
     python experiments/diagnostics/stage1_curves.py LABEL=RUN_FOLDER [LABEL=RUN_FOLDER ...] \
         [--tag train/alpha --tag train/rec --tag train/walt] [--out experiments/results/stage1_curves]
+        [--tail 10]
 
-A RUN_FOLDER is a walt-train run (or sweep job) folder; its ``tb/tokenizer_walt/`` events are read.
+``--tail N`` adds the least, median and largest of each tag's last N values: how far a tag still
+moves between the last epochs (e.g. ``--tag val/ade --tail 10``: the spread of the reconstruction
+error a final checkpoint draws from, at the paper's fixed learning rate).
+
+A RUN_FOLDER is a walt-train run (or sweep job) folder; its ``tb/tokenizer_<experiment>/`` events are read.
 Several folders joined by ``:`` are one run (an interrupted run resumed in another folder).
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 from pathlib import Path
 
@@ -23,11 +29,16 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 TAGS = ("train/alpha", "train/rec", "train/walt")
 
 
-def curves(run: Path, tags, experiment: str = "walt") -> dict[str, list[tuple[int, float]]]:
-    """``{tag: [(step, value), ...]}`` from the run's ``tb/tokenizer_<experiment>/`` events."""
-    files = sorted((run / "tb" / f"tokenizer_{experiment}").glob("events.out.tfevents.*"))
+def curves(run: Path, tags, experiment: str | None = None) -> dict[str, list[tuple[int, float]]]:
+    """``{tag: [(step, value), ...]}`` from the run's ``tb/tokenizer_<experiment>/`` events (without an
+    experiment: the run's one ``tb/tokenizer_*/`` folder)."""
+    folders = [run / "tb" / f"tokenizer_{experiment}"] if experiment else sorted((run / "tb").glob("tokenizer_*"))
+    if len(folders) > 1:
+        raise ValueError(f"{run}: several tokenizer runs ({[f.name for f in folders]}); name one with --experiment")
+    files = sorted(folders[0].glob("events.out.tfevents.*")) if folders else []
     if not files:
-        raise FileNotFoundError(f"{run}: no tb/tokenizer_{experiment}/ events (was Stage 1 trained in this run?)")
+        wanted = f"tb/tokenizer_{experiment or '*'}/"
+        raise FileNotFoundError(f"{run}: no {wanted} events (was Stage 1 trained in this run?)")
     out: dict[str, list[tuple[int, float]]] = {t: [] for t in tags}
     for f in files:  # a resumed run writes a second events file
         ea = EventAccumulator(str(f), size_guidance={"scalars": 0})
@@ -42,7 +53,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", help="LABEL=RUN_FOLDER")
     ap.add_argument("--tag", action="append", default=None)
-    ap.add_argument("--experiment", default="walt")
+    ap.add_argument("--experiment", default=None, help="the tokenizer run to read (default: the only one)")
+    ap.add_argument("--tail", type=int, default=0, help="also min / median / max of the last N values")
     ap.add_argument("--out", type=Path, default=Path("experiments/results/stage1_curves"))
     args = ap.parse_args()
     tags = tuple(args.tag or TAGS)
@@ -73,6 +85,16 @@ def main() -> None:
             lines.append(
                 f"| {label} | {tag} | " + " | ".join(f"{x:.4g}" for x in at) + f" | {v[-1][1]:.4g} ({v[-1][0]}) |"
             )
+    if args.tail:
+        lines += ["", f"Over the last {args.tail} values:", ""]
+        lines += ["| run | tag | least | median | largest |", "|---|---|---:|---:|---:|"]
+        for label, c in data.items():
+            for tag in tags:
+                last = [x for _, x in c[tag][-args.tail :]]
+                if last:
+                    lines.append(
+                        f"| {label} | {tag} | {min(last):.4g} | {statistics.median(last):.4g} | {max(last):.4g} |"
+                    )
     text = (
         "# Stage 1 curves\n\n"
         f"![curves]({args.out.with_suffix('.png').name})\n\n" + "\n".join(lines) + "\n\n"
