@@ -22,7 +22,8 @@ from walt._conf import config_dir
 from walt.models.alignment import retrieval_accuracy
 from walt.models.tokenizer import load_tokenizer
 from walt.stages.tokenizer import tokenizer_entry
-from walt.tasks.tokenizer import TokenizerTask, trajectory_errors
+from walt.tasks.base import load_task
+from walt.tasks.tokenizer import trajectory_errors
 from walt.utils.machine import describe
 
 
@@ -55,8 +56,8 @@ def main() -> None:
             f"{metrics['train_seconds']:.0f} | {metrics['samples_per_second']:,.0f} |"
         )
         if experiment == "walt":
-            task = TokenizerTask.load_from_checkpoint(entry.checkpoint, map_location="cpu")
-            align = task.objective.alignment
+            task = load_task(entry.checkpoint, map_location="cpu")
+            align = task.objective.terms["align"].alignment
             with torch.no_grad():
                 u = align.student(task.tokenizer.encode(batch["trajectory"])[0])
                 h = align.teacher(batch["wm_tokens"])

@@ -142,3 +142,24 @@ def test_multirun_sweeps_seeds(tmp_path, openscene_root):
     (sweep,) = (tmp_path / "walt-outputs" / "logs" / "data" / "multiruns").iterdir()
     assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == ["data=navsim,seed=0", "data=navsim,seed=1"]
     assert all((sweep / f"data=navsim,seed={s}" / "stages.json").is_file() for s in (0, 1))
+
+
+CLOSED = [  # (overrides, what the one line says): a key no schema declares is refused, with or without `+`
+    (["experiment=ae", "tokenizer.lamda_align=0.1"], "tokenizer.lamda_align is not a setting (did you mean"),
+    (["experiment=ae", "+tokenizer.lamda_align=0.1"], "tokenizer.lamda_align: not a setting of tokenizer"),
+    (["experiment=walt", "tokenizer.train.epocs=3"], "did you mean tokenizer.train.epochs?"),
+    (["experiment=walt", "+trainer.fast_dev_run=true", "seed=6", "stage=tokenizer"], "trainer.fast_dev_run"),
+    (["experiment=walt", "+trainer.max_epochs=1"], "trainer.max_epochs: refused: it changes what a stage trains"),
+    (["experiment=walt", "+trainer.limit_train_batches=2"], "trainer.limit_train_batches: refused"),
+]
+
+
+@pytest.mark.parametrize(("args", "says"), CLOSED, ids=[a[-1] for a, _ in CLOSED])
+def test_overrides_are_closed(tmp_path, args, says):
+    """Hydra's hint `+key=value` adds a key; walt refuses it at start-up, in one line, before anything is
+    stored (a `+trainer.fast_dev_run=true` tokenizer was once stored as a finished one)."""
+    out = _run([*args, "scale=tiny"], tmp_path)
+    assert out.returncode == 2, out.stderr[-2000:]
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0], out.stderr
+    assert not (tmp_path / "walt-outputs" / "store").exists()

@@ -16,6 +16,9 @@ from walt.experiments import EXPERIMENTS
 
 CONF = Path(config_dir())
 GROUPS = {d.name: sorted(p.stem for p in d.glob("*.yaml")) for d in CONF.iterdir() if d.is_dir()}
+GROUPS |= {
+    f"{s}/objective": sorted(p.stem for p in (CONF / s / "objective").glob("*.yaml")) for s in ("tokenizer", "planner")
+}
 OPTIONS = [(group, option) for group, options in sorted(GROUPS.items()) for option in options]
 
 
@@ -76,7 +79,7 @@ TERMS = {  # experiment -> (Stage 1 loss terms, Stage 2 loss terms)
     "ae": ({"rec"}, {"flow"}),
     "jepa": ({"rec", "jepa_pred", "sigreg"}, {"flow"}),
     "repa": ({"rec", "jepa_pred", "sigreg"}, {"flow", "repa"}),
-    "walt": ({"rec", "walt", "walt_s2t", "walt_t2s"}, {"flow"}),
+    "walt": ({"rec", "align", "align_s2t", "align_t2s"}, {"flow"}),
     "blind": (None, {"flow"}),
 }
 
@@ -103,14 +106,15 @@ def test_the_experiments_are_the_shipped_configs():
 def test_every_experiment_builds_its_tasks_at_tiny_scale(tmp_path, experiment):
     """Each experiment's tasks, from its composed tiny config (no data, no subprocess): the loss
     terms its objectives return and the weighted totals, against the YAML's weights."""
+    from walt.models.tokenizer import tokenizer_spec
     from walt.stages.planner import build_planner
     from walt.stages.tokenizer import build_task
     from walt.stages.world_model import model_config
-    from walt.tasks.world_model import WorldModelTask
+    from walt.tasks.world_model import WorldModelPretraining
 
     cfg = _compose(tmp_path, [f"experiment={experiment}", "scale=tiny"])
     batch = _batch(channels=16)
-    wm = WorldModelTask(model=model_config(cfg), pos_weight=cfg.world_model.pos_weight, optim={})
+    wm = WorldModelPretraining(model=model_config(cfg), pos_weight=cfg.world_model.pos_weight, optim={})
     assert wm.net.cfg.in_channels == 15 and wm.net.cfg.raster == cfg.world_model.grid.size
     stage1, stage2 = TERMS[experiment]
     tok_cfg = None
@@ -121,19 +125,22 @@ def test_every_experiment_builds_its_tasks_at_tiny_scale(tmp_path, experiment):
         t = cfg.tokenizer
         want = t.lambda_rec * terms.losses["rec"]
         if experiment == "walt":
-            want = want + t.lambda_align * terms.losses["walt"]
-            assert t.lambda_align == 0.1  # the paper's
+            want = want + t.terms.align.lambda_align * terms.losses["align"]
+            assert t.terms.align.lambda_align == 0.1  # the paper's
         if "sigreg" in stage1:
-            j = t.jepa
+            j = t.terms.jepa
             sigreg = j.lambda_sigreg * j.sigreg_reference_batch / t.train.batch_size
             want = want + j.lambda_pred * terms.losses["jepa_pred"] + sigreg * terms.losses["sigreg"]
         torch.testing.assert_close(terms.total, want)
-        tok_cfg = task.tokenizer.config_dict()
-    uses_tokenizer = cfg.planner.target == "latent" or cfg.planner.repa.weight > 0
+        assert type(task).__name__ == t.task.rsplit(".", 1)[-1]
+        tok_cfg = tokenizer_spec(task.tokenizer)
+    repa = OmegaConf.select(cfg, "planner.repa")
+    uses_tokenizer = cfg.planner.target == "latent" or repa is not None
     planner = build_planner(cfg, 16, (8, 8), tok_cfg if uses_tokenizer else None)
+    assert type(planner).__name__ == ("REPATrajPlanner" if experiment == "repa" else "LatentPlanner")
     terms = planner.objective(planner.net, planner.target, batch, 0)
     assert set(terms.losses) == stage2
-    want = terms.losses["flow"] + (cfg.planner.repa.weight * terms.losses["repa"] if "repa" in stage2 else 0)
+    want = terms.losses["flow"] + (repa.weight * terms.losses["repa"] if "repa" in stage2 else 0)
     torch.testing.assert_close(terms.total, want)
     assert planner.target.kind == cfg.planner.target and planner.net.cfg.hidden == cfg.planner.model.hidden
 
@@ -152,16 +159,13 @@ def _target_defaults(section) -> dict:
     return {k: fields[k] for k in section if k != "_target_"}
 
 
-def _signature_defaults(fn, keys) -> dict:
-    import inspect
-
-    params = inspect.signature(fn).parameters
-    return {k: params[k].default for k in keys if params[k].default is not inspect.Parameter.empty}
-
-
 def test_code_defaults_are_the_yaml_defaults(tmp_path):
-    from walt.models.alignment import WALTAlignment
-    from walt.models.jepa import JEPAPredictor
+    """The networks' and the loss terms' config classes have the YAML's defaults (at the default scale)."""
+    import dataclasses
+
+    from walt.models.alignment import AlignmentConfig
+    from walt.models.jepa import JEPATrajConfig, PredictorConfig
+    from walt.models.repa import REPAConfig
 
     cfg = _compose(tmp_path)
     for name in ("tokenizer.model", "planner.model", "world_model.model"):
@@ -169,10 +173,20 @@ def test_code_defaults_are_the_yaml_defaults(tmp_path):
         yaml = {k: (tuple(v) if isinstance(v, list) else v) for k, v in OmegaConf.to_container(section).items()}
         for key, default in _target_defaults(section).items():
             assert yaml[key] == default, f"{name}.{key}: YAML {yaml[key]!r}, code {default!r}"
-    for name, fn in (("tokenizer.align", WALTAlignment), ("tokenizer.jepa.predictor", JEPAPredictor)):
-        section = OmegaConf.to_container(OmegaConf.select(cfg, name))
-        for key, default in _signature_defaults(fn, section).items():
-            assert section[key] == default, f"{name}.{key}: YAML {section[key]!r}, code {default!r}"
+    sections = {
+        ("walt", "tokenizer.terms.align"): AlignmentConfig(),
+        ("jepa", "tokenizer.terms.jepa"): JEPATrajConfig(),
+        ("jepa", "tokenizer.terms.jepa.predictor"): PredictorConfig(),
+        ("repa", "planner.repa"): REPAConfig(),
+    }
+    for (experiment, name), code in sections.items():
+        yaml = OmegaConf.to_container(
+            OmegaConf.select(_compose(tmp_path, [f"experiment={experiment}"]), name), resolve=True
+        )
+        for f in dataclasses.fields(code):
+            value = getattr(code, f.name)
+            if not dataclasses.is_dataclass(value):
+                assert yaml[f.name] == value, f"{name}.{f.name}: YAML {yaml[f.name]!r}, code {value!r}"
 
 
 @pytest.mark.parametrize("key", ["trainer.max_epochs=1", "data.batch_size=8"])
@@ -208,79 +222,92 @@ def test_the_shipped_configs_pass_the_start_up_checks(tmp_path, overrides):
     check(_compose(tmp_path, overrides))
 
 
-@pytest.mark.parametrize(
-    ("override", "message"),
-    [
-        ("planner.train.epochs=two", "planner.train.epochs='two': expected an integer >= 1"),
-        ("tokenizer.train.epochs=-1", "tokenizer.train.epochs=-1: must be >= 1"),
-        ("planner.train.epochs=-1", "planner.train.epochs=-1: must be >= 1"),
-        ("world_model.train.batch_size=0", "world_model.train.batch_size=0: must be >= 1"),
-        ("planner.model.hidden=abc", "planner.model.hidden='abc': expected an integer >= 1"),
-        ("tokenizer.model.num_tokens=0", "tokenizer.model.num_tokens=0: must be >= 1"),
-        ("planner.model.mlp_ratio=x", "planner.model.mlp_ratio='x': expected a number"),
-        ("planner.model.qkv_bias=3", "planner.model.qkv_bias=3: expected true or false"),
-        ("planner.model.cond_pool=[4,0]", "planner.model.cond_pool=[4, 0]: expected a list of positive integers"),
-        ("eval.workers=-2", "eval.workers=-2: must be >= 0"),
-        ("seed=1.5", "seed=1.5: expected an integer >= 0"),
-        ("planner.flow.steps=0", "planner.flow.steps=0: must be >= 1"),
-        ("tokenizer.lambda_align=abc", "tokenizer.lambda_align='abc': expected a number"),
-        ("planner.repa.weight=-0.1", "planner.repa.weight=-0.1: must be >= 0"),
-        ("planner.optim.lr=0", "planner.optim.lr=0: must be > 0"),
-        ("tokenizer.optim.warmup_steps=-5", "tokenizer.optim.warmup_steps=-5: must be >= 0"),
-        ("tokens.dtype=int8", "tokens.dtype='int8': expected one of float16, float32"),
-        ("tokens.pool=max", "tokens.pool='max': expected null, mean or avg<h>x<w>"),
-        ("planner.optim.schedule=linear", "planner.optim.schedule='linear': expected one of constant, cosine"),
-        ("tokens.shard_rows=0", "tokens.shard_rows=0: must be >= 1"),  # the writer used to loop forever
-        ("tokens.rebuild=yes", "tokens.rebuild='yes': expected true or false"),
-        ("world_model.pos_weight=0", "world_model.pos_weight=0: must be > 0"),
-        ("world_model.grid.resolution=-1", "world_model.grid.resolution=-1: must be > 0"),
-        ("world_model.grid.size=100", "world_model.model (with world_model.grid.size): raster 100 must be grid 8"),
-        ("world_model.model.width=12", "world_model.model (with world_model.grid.size): width 12"),
-        ("world_model.model.heads=3", "d_model 32 is not divisible by 3 heads"),
-        ("tokenizer.model.heads=3", "tokenizer.model: hidden 32 is not divisible by 3 heads"),
-        ("tokenizer.model.p_sem=2", "tokenizer.model: p_sem must be in [0, 1]"),
-        ("tokenizer.model.num_poses=6", "tokenizer.model.num_poses=6: expected one of 8"),
-        ("tokenizer.align.init_temperature=0", "tokenizer.align.init_temperature=0: must be > 0"),
-        ("tokenizer.align.max_scale=0.5", "tokenizer.align.max_scale=0.5: must be >= 1"),
-        ("tokenizer.align.hidden=0", "tokenizer.align.hidden=0: must be >= 1"),
-        ("tokenizer.jepa.slices=0", "tokenizer.jepa.slices=0: must be >= 1"),
-        ("tokenizer.jepa.knots=16", "tokenizer.jepa.knots=16: Simpson's rule needs an odd number"),
-        ("tokenizer.jepa.t_max=0", "tokenizer.jepa.t_max=0: must be > 0"),
-        ("tokenizer.jepa.predictor.heads=3", "tokenizer.jepa.predictor.hidden=32 is not divisible by its 3 heads"),
-        ("tokenizer.objective=foo", "tokenizer.objective='foo': expected one of ae, walt, jepa"),
-        ("planner.model.heads=3", "planner.model: hidden 32 must split into 3 heads of even size"),
-        ("planner.model.rope_theta=-1", "planner.model: mlp_ratio 4.0 and rope_theta -1 must be > 0"),
-        ("planner.model.ego_channels=5", "planner.model.ego_channels=5: expected one of 0, 8"),
-        ("planner.model.cond_pool=[4]", "planner.model.cond_pool=[4]: expected 2 positive integers"),
-        ("planner.flow.sample_seed=abc", "planner.flow.sample_seed='abc': expected an integer >= 0"),
-        ("planner.optim.betas=[0.9,1.5]", "planner.optim: betas [0.9, 1.5]: expected two numbers in [0, 1)"),
-        ("planner.optim.floor=5", "planner.optim: floor 5: the last step's rate is a fraction of the peak"),
-        ("planner.optim.decay_vectors=no", "planner.optim.decay_vectors='no': expected true or false"),
-        ("planner.compile=yes", "planner.compile='yes': expected true or false"),
-        ("data.seed=3", "data.seed=3 differs from seed=0: data.seed follows seed"),
-        ("data.eval_batch_size=0", "data.eval_batch_size=0: must be >= 1"),
-        ("data.num_future_frames=4", "data.num_future_frames=4: must be >= 8"),
-        ("data.num_future_frames=12", None),  # walt: any horizon of at least the 8 planned poses
-        ("data.strict=maybe", "data.strict='maybe': expected true or false"),
-        ("world.kind=foo", "world.kind='foo': expected one of embedded, navsim"),
-        ("world.seed=-1", "world.seed=-1: must be >= 0"),
-        ("world.logs.train=abc", "world: world.logs.train must be an integer >= 0, got 'abc'"),
-        ("plan.split=navtest", "plan.split='navtest' is not a configured split (data.splits has train, val, test)"),
-        ("eval.split=train", "eval.split='train': the embedded world has metric caches for val and test only"),
-        ("eval.baselines=[human,oracle]", "eval.baselines: ['oracle'] are not baselines"),
-        ("plan.export.version=v9", "plan.export.version='v9': expected one of v1, v2"),
-        ("~logger", "callbacks.lr_monitor needs a logger: with ~logger (no logger) set callbacks=none"),
-    ],
-)
-def test_bad_values_fail_at_start_up_naming_the_key(tmp_path, override, message):
+# (experiment, a bad override, what else the message says besides the key)
+BAD = [
+    ("walt", "planner.train.epochs=two", "expected an integer >= 1"),
+    ("walt", "tokenizer.train.epochs=-1", "must be >= 1"),
+    ("walt", "world_model.train.batch_size=0", "must be >= 1"),
+    ("walt", "planner.model.hidden=abc", "expected an integer >= 1"),
+    ("walt", "tokenizer.model.num_tokens=0", "must be >= 1"),
+    ("walt", "planner.model.mlp_ratio=x", "expected a number"),
+    ("walt", "planner.model.qkv_bias=3", "expected true or false"),
+    ("walt", "planner.model.cond_pool=[4,0]", "expected a list of positive integers"),
+    ("walt", "planner.model.cond_pool=[4]", "expected 2 positive integers"),
+    ("walt", "eval.workers=-2", "must be >= 0"),
+    ("walt", "seed=1.5", "expected an integer >= 0"),
+    ("walt", "planner.flow.steps=0", "must be >= 1"),
+    ("walt", "tokenizer.terms.align.lambda_align=abc", "expected a number"),
+    ("walt", "tokenizer.terms.align.init_temperature=0", "must be > 0"),
+    ("walt", "tokenizer.terms.align.max_scale=0.5", "must be >= 1"),
+    ("walt", "tokenizer.terms.align.hidden=0", "must be >= 1"),
+    ("walt", "tokenizer.terms.align.scale_reach=2", "in (0, 1]"),
+    ("repa", "planner.repa.weight=-0.1", "must be >= 0"),
+    ("jepa", "tokenizer.terms.jepa.slices=0", "must be >= 1"),
+    ("jepa", "tokenizer.terms.jepa.knots=16", "Simpson's rule needs an odd number"),
+    ("jepa", "tokenizer.terms.jepa.t_max=0", "must be > 0"),
+    ("jepa", "tokenizer.terms.jepa.predictor.heads=3", "not divisible by its 3 heads"),
+    ("walt", "planner.optim.lr=0", "must be > 0"),
+    ("walt", "tokenizer.optim.warmup_steps=-5", "must be >= 0"),
+    ("walt", "planner.optim.schedule=linear", "expected one of constant, cosine"),
+    ("walt", "planner.optim.betas=[0.9,1.5]", "expected two numbers in [0, 1)"),
+    ("walt", "planner.optim.floor=5", "fraction of the peak"),
+    ("walt", "planner.optim.decay_vectors=no", "expected true or false"),
+    ("walt", "planner.compile=yes", "expected true or false"),
+    ("walt", "tokens.dtype=int8", "expected one of float16, float32"),
+    ("walt", "tokens.pool=max", "expected null, mean or avg<h>x<w>"),
+    ("walt", "tokens.shard_rows=0", "must be >= 1"),  # the writer used to loop forever
+    ("walt", "tokens.rebuild=yes", "expected true or false"),
+    ("walt", "world_model.pos_weight=0", "must be > 0"),
+    ("walt", "world_model.grid.resolution=-1", "must be > 0"),
+    ("walt", "world_model.grid.size=100", "raster 100 must be grid 8"),
+    ("walt", "world_model.model.width=12", "width 12"),
+    ("walt", "world_model.model.heads=3", "not divisible by 3 heads"),
+    ("walt", "tokenizer.model.heads=3", "hidden 32 is not divisible by 3 heads"),
+    ("walt", "tokenizer.model.p_sem=2", "p_sem must be in [0, 1]"),
+    ("walt", "tokenizer.model.num_poses=6", "the data's planned poses"),
+    ("walt", "tokenizer.rec_loss=metres", "expected one of paper, normalized"),
+    ("walt", "planner.model.heads=3", "must split into 3 heads of even size"),
+    ("walt", "planner.model.rope_theta=-1", "must be > 0"),
+    ("walt", "planner.model.ego_channels=5", "expected one of 0, 8"),
+    ("walt", "planner.flow.sample_seed=abc", "expected an integer >= 0"),
+    ("walt", "data.seed=3", "differs from seed=0: data.seed follows seed"),
+    ("walt", "data.eval_batch_size=0", "must be >= 1"),
+    ("walt", "data.num_future_frames=4", "must be >= 8"),
+    ("walt", "data.strict=maybe", "expected true or false"),
+    ("walt", "world.kind=foo", "expected one of embedded, navsim"),
+    ("walt", "world.seed=-1", "must be >= 0"),
+    ("walt", "world.logs.train=abc", "must be an integer >= 0"),
+    ("walt", "plan.split=navtest", "is not a configured split (data.splits has train, val, test)"),
+    ("walt", "plan.noise=gaussian", "expected one of scene, log, zero"),
+    ("walt", "eval.split=train", "the embedded world has metric caches for val and test only"),
+    ("walt", "eval.baselines=[human,oracle]", "are not baselines"),
+    ("walt", "plan.export.version=v9", "expected one of v1, v2"),
+    ("walt", "eval.version=v3", "expected one of v1, v2, both"),
+    ("walt", "~logger", "callbacks.lr_monitor needs a logger"),
+    ("walt", "+tokenizer.lamda_align=0.1", "did you mean"),
+    ("walt", "+trainer.fast_dev_run=true", "changes what a stage trains"),
+    ("walt", "+trainer.max_epochs=1", "changes what a stage trains"),
+    ("walt", "+planner.train.lr=1", "not a setting"),
+]
+
+
+@pytest.mark.parametrize(("experiment", "override", "message"), BAD, ids=[b[1] for b in BAD])
+def test_bad_values_fail_at_start_up_naming_the_key(tmp_path, experiment, override, message):
+    """Each bad value composed: one line that names the key and what is wrong, before any stage runs."""
     from walt.stages.preflight import ConfigError, check
 
-    if message is None:
-        check(_compose(tmp_path, ["scale=tiny", "experiment=walt", override]))
-        return
+    key = override.lstrip("+~").split("=")[0]
     with pytest.raises(ConfigError) as err:
-        check(_compose(tmp_path, ["scale=tiny", "experiment=walt", override]))
-    assert message in str(err.value)
+        check(_compose(tmp_path, ["scale=tiny", f"experiment={experiment}", override]))
+    text = str(err.value)
+    assert "\n" not in text and key.split(".")[-1] in text and message in text, text
+
+
+@pytest.mark.parametrize("override", ["data.num_future_frames=12", "planner.model.ego_channels=0"])
+def test_values_that_differ_but_work_pass(tmp_path, override):
+    from walt.stages.preflight import check
+
+    check(_compose(tmp_path, ["scale=tiny", "experiment=walt", override]))
 
 
 @pytest.mark.parametrize("override", ["data.num_future_frames=12", "data.num_history_frames=3"])
@@ -307,12 +334,6 @@ def test_an_existing_external_store_must_be_the_named_world_models(tmp_path):
         ConfigError, match="world_model.name='mine', but the store .* holds the tokens of world model 'eponav2'"
     ):
         check(_compose(tmp_path, [*base, *external, "world_model.name=mine"]))
-
-
-def test_zero_is_none_for_optional_blocks(tmp_path):
-    from walt.stages.preflight import check
-
-    check(_compose(tmp_path, ["scale=tiny", "experiment=walt", "planner.model.ego_channels=0"]))
 
 
 def test_navsim_logs_take_the_external_world_models_token_store(tmp_path):
@@ -358,12 +379,55 @@ def test_navsim_logs_take_the_external_world_models_token_store(tmp_path):
         check(_compose(tmp_path, ["data=navsim", "experiment=raw", "stage=planner"]))
 
 
-def test_a_teacher_of_shuffled_tokens_is_another_walt_tokenizer(tmp_path):
-    """``data.shuffle_tokens`` changes what a walt Stage 1 aligns to, so it is in its key; ae reads no tokens."""
-    from walt.stages.tokenizer import tokenizer_key
+# ------------------------------------------------------------------------------- one source of defaults
 
-    def key(experiment, shuffle):
-        return tokenizer_key(_compose(tmp_path, [f"experiment={experiment}", f"data.shuffle_tokens={shuffle}"]))[0]
 
-    assert key("walt", "true") != key("walt", "false")
-    assert key("ae", "true") == key("ae", "false")
+def _leaves(node, prefix=""):
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from _leaves(value, f"{prefix}{key}.")
+    else:
+        yield prefix.rstrip("."), node
+
+
+def _preset_files():
+    """(file, the config it changes, its package): every scale preset and every objective's scale preset."""
+    for path in sorted((CONF / "scale").glob("*.yaml")):
+        yield path, [], ""
+    for section in ("world", "world_model"):  # the embedded world's and world model's own presets
+        for path in sorted((CONF / section / "scale").glob("*.yaml")):
+            yield path, [], f"{section}."
+    for stage in ("tokenizer", "planner"):
+        for path in sorted((CONF / stage / "objective" / "scale").glob("*.yaml")):
+            objective = path.stem.rsplit("_", 1)[0]
+            yield path, [f"{stage}/objective={objective}"], f"{stage}."
+
+
+PRESETS = list(_preset_files())
+
+
+@pytest.mark.parametrize(
+    ("path", "select", "package"), PRESETS, ids=[f"{p.parent.parent.name}/{p.stem}" for p, *_ in PRESETS]
+)
+def test_a_preset_writes_only_what_differs_from_the_component_defaults(tmp_path, path, select, package):
+    """A value in a preset that equals the component file's would be written twice: editing the component
+    would then silently do nothing at that scale. Every leaf a preset sets must exist there and differ."""
+    preset = OmegaConf.to_container(OmegaConf.load(path))
+    defaults = _compose(tmp_path, [*select, "scale=default"])
+    twice = []
+    for key, value in _leaves(preset):
+        default = OmegaConf.select(defaults, f"{package}{key}", default="<missing>")
+        default = OmegaConf.to_container(default) if OmegaConf.is_config(default) else default
+        assert default != "<missing>", f"{path.name}: {package}{key} is not a setting of the component files"
+        if default == value:
+            twice.append(f"{package}{key}={value!r}")
+    assert not twice, f"{path.name} restates the component defaults: {twice}"
+
+
+def test_the_default_scale_is_the_component_files(tmp_path):
+    assert OmegaConf.to_container(OmegaConf.load(CONF / "scale" / "default.yaml")) in (None, {})
+    for experiment in EXPERIMENTS:
+        with_preset = _compose(tmp_path, [f"experiment={experiment}", "scale=default"])
+        assert OmegaConf.to_container(with_preset.tokenizer) == OmegaConf.to_container(
+            _compose(tmp_path, [f"experiment={experiment}"]).tokenizer
+        )

@@ -21,7 +21,7 @@ from hydra.utils import instantiate
 from walt._conf import config_dir
 from walt.eval.split import BatchScorer, metric_cache_paths
 from walt.stages.reference import load_references, split_metric_cache
-from walt.tasks.planner import PlannerTask
+from walt.tasks.base import load_task
 
 from helpers import walt_train
 
@@ -109,7 +109,7 @@ def test_the_planners_test_step_reports_the_stages_scores(raw_run):
     from walt.stages.planner import planner_entry
 
     cfg = _cfg(raw_run, "experiment=raw")
-    task = PlannerTask.load_from_checkpoint(planner_entry(cfg.paths.store, cfg).checkpoint, map_location="cpu")
+    task = load_task(planner_entry(cfg.paths.store, cfg).checkpoint, map_location="cpu")
     task.attach_scorer(BatchScorer(metric_cache_paths(split_metric_cache(cfg)), load_references(cfg)))
     dm = instantiate(cfg.data, progress=False, batch_size=8)
     dm.setup()

@@ -80,9 +80,9 @@ def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weight
     root = tmp_path
     workers = ["data.num_workers=1", "world_model.num_workers=1"]
     kills = {
-        "world_model": ("WorldModelTask", 2, 1),
-        "tokenizer": ("TokenizerTask", 2, 1),
-        "planner": ("PlannerTask", 0, 0),
+        "world_model": ("WorldModelPretraining", 2, 1),
+        "tokenizer": ("TokenizerPretraining", 2, 1),
+        "planner": ("LatentPlanner", 0, 0),
     }
     logs = []
     for stage, (task, batch, every) in kills.items():  # each run resumes the stage killed before, kills this one
@@ -172,7 +172,7 @@ def test_non_finite_tokens_stop_training_with_a_named_error_and_nothing_is_final
     (store / "manifest.json").write_text(json.dumps(manifest))
     out = _run(tmp_path, "experiment=raw", "stage=planner")
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-3000:]
-    assert "PlannerTask: the training loss is nan at epoch 0" in out.stderr and "walt-cache verify" in out.stderr
+    assert "LatentPlanner: the training loss is nan at epoch 0" in out.stderr and "walt-cache verify" in out.stderr
     assert not planner_entry(
         _cfg(tmp_path, "experiment=raw").paths.store, _cfg(tmp_path, "experiment=raw")
     ).is_complete()

@@ -57,8 +57,8 @@ def test_every_experiment_runs_end_to_end_and_writes_results(root, experiment):
         (["experiment=nope"], "Could not find 'experiment/nope'"),
         (["experiment=repa", "tokenizer.model.num_tokens=3"], "8 waypoints do not split into 3 tokens"),
         (["experiment=walt", "planner.model.cond_pool=[3,3]"], "does not divide the world model"),
-        (["experiment=raw", "planner.repa.weight=0.1"], "JEPA-Traj tokenizer"),
-        (["experiment=walt", "eval.version=v3"], "expected v1, v2 or both"),
+        (["experiment=raw", "planner/objective=repa"], "JEPA-Traj tokenizer"),
+        (["experiment=walt", "eval.version=v3"], "expected one of v1, v2, both"),
     ],
 )
 def test_bad_combinations_fail_before_any_work(tmp_path, overrides, message):
@@ -202,5 +202,5 @@ def test_two_ddp_ranks_give_the_stage_1_losses_of_one(root, tmp_path):
         raise AssertionError("no walt tokenizer")
 
     one, two = metrics(root), metrics(other)
-    for key in ("train/loss", "train/rec", "train/walt", "val/rec", "val/walt", "val/ade"):
+    for key in ("train/loss", "train/rec", "train/align", "val/rec", "val/align", "val/ade"):
         assert two[key] == pytest.approx(one[key], rel=1e-4, abs=1e-6), key

@@ -16,7 +16,7 @@ from walt.models.planner import PlannerConfig, SingleStreamBlock, TrajDiT, atten
 from walt.models.repa import group_tokens, repa_loss
 from walt.models.targets import TrajectoryTarget
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer
-from walt.tasks.planner import PlannerTask, open_loop_errors
+from walt.tasks.planner import LatentPlanner, PlannerTask, REPATrajPlanner, open_loop_errors
 
 TINY = {"hidden": 32, "heads": 2, "dual_blocks": 1, "single_blocks": 1}
 TOK = asdict(TokenizerConfig(hidden=32, depth=1, heads=2))
@@ -57,7 +57,9 @@ def planner(target: str = "raw", repa: float = 0.0, **model) -> PlannerTask:
     model |= TINY | model
     torch.manual_seed(0)
     tok = TOK if target == "latent" or repa > 0 else None
-    return PlannerTask(target, model, FLOW, {"weight": repa, "hidden": 16}, OPTIM, seed=0, tokenizer=tok)
+    if repa > 0:
+        return REPATrajPlanner(target, model, FLOW, OPTIM, seed=0, tokenizer=tok, repa={"weight": repa, "hidden": 16})
+    return LatentPlanner(target, model, FLOW, OPTIM, seed=0, tokenizer=tok)
 
 
 # --------------------------------------------------------------------------------------------- flow

@@ -15,8 +15,8 @@ from hydra.utils import instantiate
 
 from walt._conf import config_dir
 from walt.models.tokenizer import load_tokenizer
+from walt.tasks.base import load_task
 from walt.tasks.callbacks import PlanWriter
-from walt.tasks.planner import PlannerTask
 
 from helpers import walt_train
 
@@ -66,7 +66,7 @@ def test_stage_2_from_the_command_line(experiment, tiny_root, tmp_path):
     assert all(p.shape == (8, 3) and p.dtype == np.float32 and np.isfinite(p).all() for p in plans.values())
 
     # the checkpoint loads back with its objective and reproduces the stored plans
-    task = PlannerTask.load_from_checkpoint(entry / "checkpoints" / "last.ckpt", map_location="cpu").eval()
+    task = load_task(entry / "checkpoints" / "last.ckpt", map_location="cpu").eval()
     batch = _datamodule(root, experiment).dataset("val").__getitems__([0, 1])
     assert set(task.objective(task.net, task.target, batch, 0).losses) == terms
     for tok in task.frozen_tokenizers():  # the Stage 1 tokenizer travels in the checkpoint, unchanged

@@ -77,11 +77,11 @@ def test_stage_2_losses_in_bf16_agree_with_fp32(tmp_path, experiment):
 
 def test_world_model_loss_in_bf16_agrees_with_fp32(tmp_path):
     from walt.stages.world_model import model_config
-    from walt.tasks.world_model import WorldModelTask
+    from walt.tasks.world_model import WorldModelPretraining
 
     cfg = _cfg(tmp_path)
     torch.manual_seed(0)
-    task = WorldModelTask(model=model_config(cfg), pos_weight=5.0, optim={})
+    task = WorldModelPretraining(model=model_config(cfg), pos_weight=5.0, optim={})
     m = task.net.cfg
     g = torch.Generator().manual_seed(0)
     batch = {

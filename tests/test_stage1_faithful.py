@@ -20,9 +20,6 @@ from walt.models.optim import OptimConfig, configure_optimizer
 from walt.models.tokenizer import TokenizerConfig
 from walt.utils.keyed_random import KeyedRandom, keyed_permutation
 
-JEPA = {"predictor": {}}
-ALIGN = {"hidden": 8}
-
 
 class ShiftTokenizer(nn.Module):
     """A stand-in whose reconstruction is the input plus a known error ``delta`` (P, 3)."""
@@ -42,9 +39,7 @@ class ShiftTokenizer(nn.Module):
 
 
 def _objective(**kw) -> TokenizerObjective:
-    return TokenizerObjective(
-        "ae", TokenizerConfig(), lambda_rec=1.0, lambda_align=0.0, align=ALIGN, jepa=JEPA, seed=0, **kw
-    )
+    return TokenizerObjective(TokenizerConfig().p_sem, seed=0, lambda_rec=1.0, **kw)
 
 
 def test_paper_l_rec_is_the_l1_norm_of_each_trajectory_in_metres_and_radians():

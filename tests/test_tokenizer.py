@@ -13,8 +13,9 @@ import torch
 import torch.multiprocessing as mp
 
 from walt.models.alignment import WALTAlignment, retrieval_accuracy, token_pair_similarity
-from walt.models.jepa import gaussian_expectation, random_directions, sigreg, sigreg_global, windows
+from walt.models.jepa import JEPATrajTerm, gaussian_expectation, random_directions, sigreg, sigreg_global, windows
 from walt.models.objectives import TokenizerObjective
+from walt.models.terms import TermContext
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer, load_tokenizer
 from walt.tasks.tokenizer import trajectory_errors
 
@@ -167,33 +168,17 @@ def test_windows_are_in_the_anchors_frame():
     torch.testing.assert_close(w0, w3, rtol=0, atol=1e-9)
 
 
-def _objective(kind: str, **tokenizer) -> TokenizerObjective:
-    jepa = {
-        "lambda_pred": 1.0,
-        "lambda_sigreg": 5e-4,
-        "sigreg_reference_batch": 128,
-        "slices": 8,
-        "knots": 17,
-        "t_max": 3.0,
-        "predictor": {"hidden": 16, "depth": 1, "heads": 2},
-    }
-    return TokenizerObjective(
-        kind,
-        TokenizerConfig(hidden=16, depth=1, heads=2, **tokenizer),
-        lambda_rec=1.0,
-        lambda_align=0.0,
-        align={},
-        jepa=jepa,
-        seed=3,
-        global_batch=256,
-    )
+def _jepa_term() -> JEPATrajTerm:
+    settings = {"slices": 8, "predictor": {"hidden": 16, "depth": 1, "heads": 2}}
+    context = TermContext(TokenizerConfig(hidden=16, depth=1, heads=2), seed=3, global_batch=256)
+    return JEPATrajTerm(context, **settings)
 
 
 def test_jepa_offsets_and_anchors_stay_in_range():
-    objective = _objective("jepa")
-    assert objective.sigreg_weight == pytest.approx(5e-4 * 128 / 256)
+    term = _jepa_term()
+    assert term.sigreg_weight == pytest.approx(5e-4 * 128 / 256)
     batch = {"scene_idx": torch.arange(2000), "history": torch.zeros(2000, 4, 3), "future": torch.zeros(2000, 10, 3)}
-    early, late, offset = objective.jepa_windows(batch, epoch=0)
+    early, late, offset = term.windows(batch, epoch=0)
     assert early.shape == late.shape == (2000, 8, 3)
     assert set(offset.tolist()) == {1, 2, 3, 4, 5}
 
@@ -213,7 +198,7 @@ def _smooth_trajectories(n, seed=0):
 
 
 def test_semantic_masking_only_before_decoding():
-    objective = _objective("ae", p_sem=0.5)
+    objective = TokenizerObjective(p_sem=0.5, seed=3)
     mask = objective.mask_random.bernoulli(0.5, 0, torch.arange(20000))
     assert abs(float(mask.double().mean()) - 0.5) < 0.02
     tok = TrajectoryTokenizer(TokenizerConfig(hidden=16, depth=1, heads=2, p_sem=0.5))

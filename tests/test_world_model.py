@@ -98,14 +98,14 @@ def test_no_leak_perturbing_the_future_leaves_tokens_identical(pipeline):
 
 
 def test_world_model_loss_decreases_on_the_tiny_preset(pipeline):
-    from walt.tasks.world_model import WorldModelTask
+    from walt.tasks.world_model import WorldModelPretraining
 
     root, record = pipeline
     bev = next(Path(root / "walt-outputs" / "store" / "bev").glob("*/train_history.npy")).parent
     arrays = BevArrays(bev, "train")
     torch.manual_seed(0)
     model = {"_target_": "walt.world_model.model.BevWorldModel", "width": 8, "d_model": 32, "layers": 1, "heads": 2}
-    task = WorldModelTask(model=model, pos_weight=5.0, optim={})
+    task = WorldModelPretraining(model=model, pos_weight=5.0, optim={})
     batch = {
         "bev": torch.from_numpy(BevArrays.unpack(arrays.history[:16])),
         "future": torch.from_numpy(BevArrays.unpack(arrays.future[:16])),

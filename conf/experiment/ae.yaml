@@ -1,7 +1,7 @@
 # @package _global_
-# ae: the dual-branch autoencoder without alignment (no L_WALT term), planner on its latents.
+# ae: the dual-branch autoencoder without alignment (L_rec alone), planner on its latents.
+defaults:
+  - override /tokenizer/objective: ae
 experiment_name: ae
-tokenizer:
-  objective: ae
 planner:
   target: latent

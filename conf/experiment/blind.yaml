@@ -2,8 +2,6 @@
 # blind (control): the raw planner, but every scene is conditioned on the world-model tokens of
 # another scene of its split, so the comparison with raw shows what the tokens are worth.
 experiment_name: blind
-tokenizer:
-  objective: null
 planner:
   target: raw
 data:

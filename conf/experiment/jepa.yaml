@@ -1,7 +1,7 @@
 # @package _global_
 # jepa: the dual-branch autoencoder trained with JEPA-Traj and SIGReg, planner on its latents.
+defaults:
+  - override /tokenizer/objective: jepa
 experiment_name: jepa
-tokenizer:
-  objective: jepa
 planner:
   target: latent

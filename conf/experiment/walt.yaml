@@ -1,8 +1,7 @@
 # @package _global_
 # walt: the dual-branch autoencoder aligned with the frozen world model (L_WALT), planner on its latents.
+defaults:
+  - override /tokenizer/objective: walt
 experiment_name: walt
-tokenizer:
-  objective: walt
-  lambda_align: 0.1
 planner:
   target: latent

@@ -1,6 +1,11 @@
 # Stage 2: the rectified-flow planner (walt.models.planner.TrajDiT, walt.models.flow.RectifiedFlow).
 # (paper) marks the WALT paper's values, (Epona) Epona's TrajDiT, (REPA) REPA's, the rest are ours.
+defaults:
+  - _self_
+  - objective: flow         # flow | repa (conf/planner/objective/): the rectified-flow loss, plus REPA-Traj
 target: null                # raw | latent, set by the experiment
+objective: null             # the objective's name, set by its file
+task: null                  # the LightningModule that trains it (walt.tasks), set by its file
 model:                      # the network: walt.models.planner.PlannerConfig's fields (the token shapes
   _target_: walt.models.planner.TrajDiT   # and the condition's width and grid come from the data)
   hidden: 128               # 1024 (Epona) at scale=paper
@@ -16,9 +21,6 @@ model:                      # the network: walt.models.planner.PlannerConfig's f
 flow:
   steps: 10                 # Euler steps on a uniform grid, the same for every variant
   sample_seed: 0            # keys the starting noise of each scene's plan
-repa:
-  weight: 0.0               # 0.1 for repa (paper)
-  hidden: 512               # projector MLP width (2048 in REPA)
 optim:                      # walt.models.optim.OptimConfig
   lr: 2.0e-4
   betas: [0.9, 0.95]        # (Epona)

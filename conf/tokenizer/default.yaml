@@ -1,6 +1,12 @@
 # Stage 1: the dual-branch trajectory tokenizer (walt.models.tokenizer) and its objective.
 # (paper) marks the WALT paper's values, (LeWM) LeWorldModel's, the rest are ours.
-objective: null             # ae | walt | jepa, set by the experiment (raw and blind have no Stage 1)
+defaults:
+  - _self_
+  - objective: null         # ae | walt | jepa (conf/tokenizer/objective/), chosen by the experiment; raw and
+                            # blind have no Stage 1
+objective: null             # the objective's name, set by its file
+task: null                  # the LightningModule that trains it (walt.tasks), set by its file
+terms: {}                   # the objective's loss terms besides L_rec, by name: a _target_ and its settings each
 model:                      # the network: walt.models.tokenizer.TokenizerConfig's fields
   _target_: walt.models.tokenizer.TrajectoryTokenizer
   num_poses: 8              # P (paper)
@@ -16,22 +22,6 @@ rec_loss: paper             # L_rec = E ||A_hat - A||_1 per trajectory, metres a
                             # the mean error of per-waypoint standardised coordinates (walt.models.objectives)
 lambda_kinematics: 0.0      # ours, beyond the paper (0: off): + the l1 error of the reconstruction's accelerations,
                             # jerks, yaw rates and yaw accelerations (EC's signals), each in units of EC's threshold
-lambda_align: 0.0           # 0.1 for walt (paper)
-align:
-  hidden: 256               # projector g: z_sem -> d_w
-  init_temperature: 0.07    # alpha = exp(s), s from ln(1/0.07) (CLIP)
-  max_scale: 100.0          # s clamped to [0, ln 100] after each step (CLIP)
-  scale_reach: 0.5          # s's own learning rate lets it reach ln 100 within half the schedule (ours: at
-                            # the tokenizer's lr, alpha moved 14.3 -> 19.5 in 2,790 steps); null: the shared lr
-  centre_teacher: false     # ours, beyond the paper: teacher tokens minus their per-position train mean
-jepa:
-  lambda_pred: 1.0          # (LeWM)
-  lambda_sigreg: 5.0e-4     # (paper)
-  sigreg_reference_batch: 128   # the batch size lambda_sigreg refers to (LeWM's)
-  slices: 1024              # (LeWM)
-  knots: 17                 # (LeWM)
-  t_max: 3.0                # (LeWM)
-  predictor: {hidden: 128, depth: 2, heads: 4}
 optim:                      # walt.models.optim.OptimConfig
   lr: 1.0e-4                # constant (paper)
   betas: [0.9, 0.999]       # AdamW (torch's default)

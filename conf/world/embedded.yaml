@@ -1,5 +1,9 @@
 # The embedded driving world (walt.data.synth): procedural maps, IDM traffic and an expert ego,
-# written as NAVSIM-format logs, maps and metric caches into the stage store.
+# written as NAVSIM-format logs, maps and metric caches into the stage store. scale/<scale>.yaml: what a
+# scale preset changes.
+defaults:
+  - _self_
+  - optional scale@_here_: ${scale}
 kind: embedded
 seed: 0                 # world.seed: one world for every variant and seed of a grid
 logs: {train: 2000, val: 200, test: 400}

@@ -1,5 +1,9 @@
 # The embedded world model (walt.world_model): a BEV-history encoder to an 8 x 8 grid of d_w = 128
 # tokens, pretrained to predict the next 2 s of BEV on the train split (val selects), then frozen.
+# scale/<scale>.yaml: what a scale preset changes.
+defaults:
+  - _self_
+  - optional scale@_here_: ${scale}
 kind: embedded
 name: walt-bev-world-model
 seed: 0                     # world_model.seed: one frozen teacher for every variant and seed of a grid

@@ -4,7 +4,7 @@
         [--precision 32-true bf16-mixed] [--compile] [--repeats 5] [--steps 20] [--out FILE.md]
 
 Each task is built from the shipped config exactly as its stage builds it (``model_config`` +
-``WorldModelTask``, ``build_task``, ``build_planner``) and trained on synthetic batches held in
+``WorldModelPretraining``, ``build_task``, ``build_planner``) and trained on synthetic batches held in
 memory (no data loading), so the numbers are the models' cost. ``bf16-mixed`` is what Lightning's
 ``Trainer(precision="bf16-mixed")`` does: the step under ``torch.autocast(dtype=torch.bfloat16)``,
 weights and optimiser in fp32. Reports per task and setting the median over ``--repeats`` of the
@@ -46,10 +46,10 @@ def _trajectories(n: int, g: torch.Generator) -> dict[str, torch.Tensor]:
 
 def world_model_case(scale: str, device: str):
     from walt.stages.world_model import model_config
-    from walt.tasks.world_model import WorldModelTask
+    from walt.tasks.world_model import WorldModelPretraining
 
     cfg = _cfg("walt", scale)
-    task = WorldModelTask(model=model_config(cfg), pos_weight=cfg.world_model.pos_weight, optim={}).to(device)
+    task = WorldModelPretraining(model=model_config(cfg), pos_weight=cfg.world_model.pos_weight, optim={}).to(device)
     n, m = int(cfg.world_model.train.batch_size), task.net.cfg
     g = torch.Generator().manual_seed(0)
     batch = {

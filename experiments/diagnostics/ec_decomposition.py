@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
     from walt.stages.data import only_splits
     from walt.stages.reference import load_references, reference_entry, split_metric_cache
     from walt.stages.tokens import token_inputs
-    from walt.tasks.planner import PlannerTask
+    from walt.tasks.base import load_task
 
     if args.experiment:
         from walt.stages.planner import planner_entry
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
     if trained_on and here and trained_on != here:
         raise SystemExit(f"the planner was trained on token entry {trained_on}, this config reads {here}")
 
-    task = PlannerTask.load_from_checkpoint(ckpt, map_location="cpu")
+    task = load_task(ckpt, map_location="cpu")
     datamodule = instantiate(cfg.data, splits=only_splits(cfg, args.split), progress=not args.no_progress)
     datamodule.setup()
     dataset = datamodule.dataset(args.split)

@@ -52,8 +52,8 @@ def metrics(run) -> dict[str, float]:
     if run.has("tokenizer"):
         val = run.entry("tokenizer").metrics()["metrics"]
         out["tokenizer val ADE (m)"] = float(val["val/ade"])
-        if "val/walt" in val:
-            out["tokenizer val L_WALT"] = float(val["val/walt"])
+        if "val/align" in val:
+            out["tokenizer val L_WALT"] = float(val["val/align"])
             out["tokenizer val retrieval top-1"] = float(val["val/retrieval_top1"])
     return out
 

@@ -73,10 +73,11 @@ def source_note(file: Path) -> str:
     if not manifest.is_file():
         return f"`{file}`"
     m = json.loads(manifest.read_text())
-    cfg = m.get("config", {})
+    cfg = m.get("config", {}).get("tokenizer", {})
     note = f"`{file}` (tokenizer entry {m.get('hash')}, objective {cfg.get('objective')}"
-    if cfg.get("lambda_align") is not None:
-        note += f", lambda_align {cfg['lambda_align']}"
+    align = cfg.get("terms", {}).get("align", {})
+    if align.get("lambda_align") is not None:
+        note += f", lambda_align {align['lambda_align']}"
     if metrics.is_file():
         val = json.loads(metrics.read_text()).get("metrics", {})
         if "val/ade" in val:

@@ -17,7 +17,8 @@ from hydra.utils import instantiate
 from walt._conf import config_dir
 from walt.models.alignment import retrieval_accuracy
 from walt.stages.data import only_splits
-from walt.tasks.tokenizer import TokenizerTask, trajectory_errors
+from walt.tasks.base import load_task
+from walt.tasks.tokenizer import trajectory_errors
 
 
 def main() -> None:
@@ -36,8 +37,8 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|---:|---:|")
     for item in args.entries:
         label, _, entry = item.partition("=")
-        task = TokenizerTask.load_from_checkpoint(Path(entry) / "checkpoints" / "last.ckpt", map_location="cpu")
-        align = task.objective.alignment
+        task = load_task(Path(entry) / "checkpoints" / "last.ckpt", map_location="cpu")
+        align = task.objective.terms["align"].alignment
         with torch.no_grad():
             z_sem, z_rec = task.tokenizer.encode(batch["trajectory"])
             err = trajectory_errors(task.tokenizer.decode(torch.cat([z_sem, z_rec], -1)), batch["trajectory"])

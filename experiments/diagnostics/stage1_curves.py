@@ -2,7 +2,7 @@
 the tokenizer runs below the given folders, as a PNG and a table of values at quarters of the run.
 
     python experiments/diagnostics/stage1_curves.py LABEL=RUN_FOLDER [LABEL=RUN_FOLDER ...] \
-        [--tag train/alpha --tag train/rec --tag train/walt] [--out experiments/results/stage1_curves]
+        [--tag train/alpha --tag train/rec --tag train/align] [--out experiments/results/stage1_curves]
         [--tail 10]
 
 ``--tail N`` adds the least, median and largest of each tag's last N values: how far a tag still
@@ -26,7 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
 
-TAGS = ("train/alpha", "train/rec", "train/walt")
+TAGS = ("train/alpha", "train/rec", "train/align")
 
 
 def curves(run: Path, tags, experiment: str | None = None) -> dict[str, list[tuple[int, float]]]:

@@ -50,7 +50,7 @@ def main() -> None:
         f"The world-model tokens of {n} {args.split} scenes (token store `{store.root.name}`, world model "
         f"`{store.config_hash}`, tokens {tuple(store.token_shape)}); h is a scene's mean of L2-normalised "
         f"tokens, S_ij = h_i . h_j as in L_WALT; centred: minus the {args.centre_split} split's per-position "
-        f"mean first (`tokenizer.align.centre_teacher=true`).\n\n{table(result)}\n\n"
+        f"mean first (`tokenizer.terms.align.centre_teacher=true`).\n\n{table(result)}\n\n"
         f"Command: `python {' '.join(sys.argv)}`. Machine: {describe()}.\n"
     )
     print(text)

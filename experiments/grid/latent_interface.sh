@@ -26,7 +26,7 @@ has ablation && sweep ablation seed=$seeds experiment=walt,ae,raw,jepa,repa,blin
 
 # 2. Beyond the paper, each a switch (ours), its runs named by experiment_name (which only names them):
 #    the centred teacher (walt only: the other objectives have no teacher);
-has centred && sweep centred seed=$seeds experiment=walt experiment_name=walt_centred tokenizer.align.centre_teacher=true
+has centred && sweep centred seed=$seeds experiment=walt experiment_name=walt_centred tokenizer.terms.align.centre_teacher=true
 #    plans whose starting noise is shared by the scenes of a log, or zero (every variant; these replan
 #    and rescore the planners of step 1; report them against raw_log_noise / raw_zero_noise);
 if has noise; then

@@ -105,8 +105,7 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
 
     from walt.analysis.correspondence import CASES, bev_image, correspondence, draw_case, pick_cases, token_grid
     from walt.stages.world_model import bev_entry
-    from walt.tasks.planner import PlannerTask
-    from walt.tasks.tokenizer import TokenizerTask
+    from walt.tasks.base import load_task
     from walt.world_model.bev import Grid
     from walt.world_model.bev_cache import BevArrays
 
@@ -132,14 +131,14 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
     fig, axes = plt.subplots(len(names), len(idx), figsize=(2.6 * len(idx), 2.8 * len(names)), squeeze=False)
     walt_maps = None
     for row, name in enumerate(names):
-        task = PlannerTask.load_from_checkpoint(variants[name].entry("planner").checkpoint, map_location="cpu").eval()
+        task = load_task(variants[name].entry("planner").checkpoint, map_location="cpu").eval()
         plans = [task.plan(batch, sample_seed=s).numpy() for s in sample_seeds]
         for col, i in enumerate(idx):
             draw_case(axes[row, col], images[col], None, a["trajectory"][i], [p[col] for p in plans], raster)
             axes[row, col].set_title(f"{name}: {found[col]}", fontsize=8)
         if name == "walt" and variants[name].has("tokenizer"):
             tok_ckpt = variants[name].entry("tokenizer").checkpoint
-            align = TokenizerTask.load_from_checkpoint(tok_ckpt, map_location="cpu").objective.alignment
+            align = load_task(tok_ckpt, map_location="cpu").objective.terms["align"].alignment
             with torch.no_grad():
                 z = task.sample(batch, sample_seed=sample_seeds[0]) * task.target.std + task.target.mean  # z_A
                 sem = z[..., : task.target.tokenizer.cfg.sem_channels]

@@ -5,11 +5,8 @@ from __future__ import annotations
 
 import sys
 
-import hydra
-from omegaconf import DictConfig
-
-from walt._conf import config_dir
-from walt.cli.train import one_line_errors, run
+from walt.cli.app import hydra_command
+from walt.cli.train import run
 
 
 def main() -> None:
@@ -31,10 +28,7 @@ def main() -> None:
     encode()
 
 
-@hydra.main(version_base="1.3", config_path=config_dir(), config_name="cache")
-def encode(cfg: DictConfig) -> None:
-    with one_line_errors("walt-cache"):
-        run(cfg)
+encode = hydra_command("cache", "walt-cache", run)
 
 
 if __name__ == "__main__":

@@ -3,17 +3,10 @@ renders N scenes."""
 
 from __future__ import annotations
 
-import hydra
-from omegaconf import DictConfig
+from walt.cli.app import hydra_command
+from walt.cli.train import run
 
-from walt._conf import config_dir
-from walt.cli.train import one_line_errors, run
-
-
-@hydra.main(version_base="1.3", config_path=config_dir(), config_name="synth")
-def main(cfg: DictConfig) -> None:
-    with one_line_errors("walt-synth"):
-        run(cfg)
+main = hydra_command("synth", "walt-synth", run)
 
 
 if __name__ == "__main__":

@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
-import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from walt import __version__
-from walt._conf import config_dir
+from walt.cli.app import hydra_command
 from walt.eval.score import TABLE_COLUMNS
 from walt.stages import StageContext, StageStore, stage_plan
 from walt.stages.preflight import check
@@ -110,43 +105,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     return ctx.results
 
 
-def user_errors() -> tuple[type[BaseException], ...]:
-    """Errors whose message says what to change (a config value, a path, a damaged file)."""
-    from walt.data.navsim.errors import LogFormatError
-    from walt.data.navsim.pickle_io import UnsafePickleError
-    from walt.data.token_store import TokenStoreError
-    from walt.eval.scene import ScoringError
-    from walt.tasks.callbacks import NonFiniteError
-    from walt.utils.config import ConfigError
-
-    return (
-        ConfigError,
-        TokenStoreError,
-        LogFormatError,
-        UnsafePickleError,
-        ScoringError,
-        NonFiniteError,
-        FileNotFoundError,
-    )
-
-
-@contextlib.contextmanager
-def one_line_errors(app: str) -> Iterator[None]:
-    """A user's error ends the command with one line on stderr and exit code 2, not a traceback
-    (``HYDRA_FULL_ERROR=1`` shows it); anything else is a bug and keeps its traceback."""
-    try:
-        yield
-    except user_errors() as err:
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        print(f"{app}: error: {err}", file=sys.stderr)
-        sys.exit(2)
-
-
-@hydra.main(version_base="1.3", config_path=config_dir(), config_name="train")
-def main(cfg: DictConfig) -> None:
-    with one_line_errors("walt-train"):
-        run(cfg)
+main = hydra_command("train", "walt-train", run)
 
 
 if __name__ == "__main__":

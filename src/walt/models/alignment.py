@@ -14,8 +14,9 @@ but gives it no rate) and ``centre_teacher`` (off by default).
 - ``scale_reach``: the logit scale s = ln alpha gets a learning rate of its own,
   ``ln(max_scale * init_temperature) / (scale_reach * total_steps)``. Adam moves a parameter by
   about its learning rate per step, so at the tokenizer's rate of 1e-4 s travels at most ~0.3 in
-  a 3,000-step schedule and alpha stays near its start (14.3 -> 19.5 measured); with its own rate
-  it can reach its bound within ``scale_reach`` of the schedule, if the loss asks for it.
+  a schedule of a few thousand steps and alpha stays near its start (the measured curves:
+  experiments/results/stage1_curves.md); with its own rate it can reach its bound within
+  ``scale_reach`` of the schedule, if the loss asks for it.
 - ``centre_teacher``: the teacher tokens minus their per-position mean over the train split
   (``set_teacher_mean``) before they are normalised. A world model's tokens share a large
   scene-independent part (the final norm's bias, positional embeddings, empty cells), which makes
@@ -25,12 +26,14 @@ but gives it no rate) and ``centre_teacher`` (off by default).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from walt.models.distributed import all_gather_grad, all_gather_no_grad, world
+from walt.models.terms import LossTerm, TermContext, TermResult
 
 
 def normalized_mean(tokens: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
@@ -156,3 +159,74 @@ def retrieval_accuracy(
         for k in ks:
             out[f"top{k}{name}"] = float((rank < k).float().mean())
     return out
+
+
+@dataclass(frozen=True)
+class AlignmentConfig:
+    """L_WALT's settings (``tokenizer.terms.align``): its weight and ``WALTAlignment``'s arguments."""
+
+    lambda_align: float = 0.1  # (paper)
+    hidden: int = 256
+    init_temperature: float = 0.07
+    max_scale: float = 100.0
+    scale_reach: float | None = 0.5
+    centre_teacher: bool = False
+
+    def __post_init__(self) -> None:
+        if self.lambda_align < 0:
+            raise ValueError(f"lambda_align={self.lambda_align}: must be >= 0")
+        if self.hidden < 1:
+            raise ValueError(f"hidden={self.hidden}: must be >= 1")
+        if not self.init_temperature > 0:
+            raise ValueError(f"init_temperature={self.init_temperature}: must be > 0")
+        if self.max_scale < 1:
+            raise ValueError(f"max_scale={self.max_scale}: must be >= 1")
+        if self.scale_reach is not None and not 0.0 < float(self.scale_reach) <= 1.0:
+            raise ValueError(f"scale_reach={self.scale_reach}: a fraction of Stage 1's schedule, in (0, 1]")
+
+
+class AlignmentTerm(LossTerm):
+    """``lambda_align * L_WALT`` (the walt objective): z_sem aligned with the frozen world model's tokens;
+    logs retrieval accuracy over the global batch (also without same-log neighbours) and alpha."""
+
+    config_class = AlignmentConfig
+    needs = ("wm_tokens", "log_idx")
+
+    def __init__(self, context: TermContext, **settings):
+        super().__init__()
+        self.cfg = cfg = AlignmentConfig(**settings)
+        if context.teacher_shape is None:
+            raise ValueError("L_WALT needs the world model's token shape (M, d_w): the stage loads the tokens")
+        tokens, channels = context.teacher_shape
+        self.alignment = WALTAlignment(
+            context.tokenizer.sem_channels,
+            int(channels),
+            hidden=cfg.hidden,
+            init_temperature=cfg.init_temperature,
+            max_scale=cfg.max_scale,
+            scale_reach=cfg.scale_reach,
+            centre_teacher=cfg.centre_teacher,
+            teacher_tokens=int(tokens),
+        )
+
+    def setup(self, train) -> None:
+        if self.alignment.centre_teacher:  # the teacher's per-position mean over the train split only
+            self.alignment.set_teacher_mean(torch.from_numpy(train.token_mean()))
+
+    def _terms(self, batch: dict, z_sem: torch.Tensor) -> TermResult:
+        a = self.alignment(z_sem, batch["wm_tokens"])
+        groups = all_gather_no_grad(batch["log_idx"])
+        stats = {f"retrieval_{k}": v for k, v in retrieval_accuracy(a["u_all"], a["h_all"], groups).items()}
+        stats["alpha"] = self.alignment.logit_scale.exp().detach()
+        losses = {"align": a["loss"], "align_s2t": a["student_to_teacher"], "align_t2s": a["teacher_to_student"]}
+        return TermResult(losses, {"align": self.cfg.lambda_align}, stats)
+
+    def forward(self, tokenizer, batch: dict, out: dict, epoch: int, step: int) -> TermResult:
+        return self._terms(batch, out["z_sem"])
+
+    def validate(self, tokenizer, batch: dict, out: dict) -> TermResult:
+        result = self._terms(batch, out["z_sem"])
+        return TermResult({"align": result.losses["align"]}, {}, result.stats)
+
+    def after_step(self) -> None:
+        self.alignment.clamp_()  # after the optimiser step, as CLIP does

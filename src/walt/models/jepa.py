@@ -10,10 +10,15 @@ N(0, 1) (LeJEPA; Balestriero & LeCun 2025; used by LeWorldModel, Maes et al. 202
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from walt.models.distributed import all_reduce_sum_grad, world
+from walt.models.terms import LossTerm, TermContext, TermResult
+from walt.utils.keyed_random import KeyedRandom, keyed_generator
 
 NUM_ANCHORS = 6  # anchors at pose indices 0 ... 5 of the 14 (t = -1.5 ... +1.0 s)
 WINDOW = 8
@@ -153,3 +158,93 @@ __all__ = [
     "sigreg_global",
     "windows",
 ]
+
+
+# ------------------------------------------------------------------------------------ the loss term
+
+
+@dataclass(frozen=True)
+class PredictorConfig:
+    hidden: int = 128
+    depth: int = 2
+    heads: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("hidden", "depth", "heads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"predictor.{name}={getattr(self, name)}: must be >= 1")
+        if self.hidden % self.heads:
+            raise ValueError(f"predictor.hidden={self.hidden} is not divisible by its {self.heads} heads")
+
+
+@dataclass(frozen=True)
+class JEPATrajConfig:
+    """JEPA-Traj's settings (``tokenizer.terms.jepa``)."""
+
+    lambda_pred: float = 1.0  # (LeWM)
+    lambda_sigreg: float = 5.0e-4  # (paper)
+    sigreg_reference_batch: int = 128  # the batch size lambda_sigreg refers to (LeWM's)
+    slices: int = 1024  # (LeWM)
+    knots: int = 17  # (LeWM)
+    t_max: float = 3.0  # (LeWM)
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.predictor, dict):
+            object.__setattr__(self, "predictor", PredictorConfig(**self.predictor))
+        for name in ("lambda_pred", "lambda_sigreg"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
+        for name in ("sigreg_reference_batch", "slices"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)}: must be >= 1")
+        if self.knots < 3 or self.knots % 2 == 0:
+            raise ValueError(f"knots={self.knots}: Simpson's rule needs an odd number of knots, at least 3")
+        if not self.t_max > 0:
+            raise ValueError(f"t_max={self.t_max}: must be > 0")
+
+
+class JEPATrajTerm(LossTerm):
+    """``lambda_pred * L_pred + lambda_sigreg' * SIGReg`` (the jepa objective): the earlier window's z_sem
+    predicts the later window's; SIGReg per token position on the global batch. ``lambda_sigreg'`` keeps
+    ``lambda * N`` at its value for ``sigreg_reference_batch`` (SIGReg's statistic grows with N)."""
+
+    config_class = JEPATrajConfig
+    needs = ("history", "future")
+    frames = (4, 10)  # 14 poses at -1.5 ... 5.0 s: anchors at -1.5 ... +1.0 s
+    frames_reason = "JEPA-Traj needs 4 history and 10 future frames (its windows span -1.5 ... 5 s)"
+
+    def __init__(self, context: TermContext, **settings):
+        super().__init__()
+        self.cfg = cfg = JEPATrajConfig(**settings)
+        tok = context.tokenizer
+        self.predictor = JEPAPredictor(tok.sem_channels, tok.num_tokens, **vars(cfg.predictor))
+        self.seed = int(context.seed)
+        self.offset_random = KeyedRandom(context.seed, "jepa_offset")
+        self.anchor_random = KeyedRandom(context.seed, "jepa_anchor")
+        self.sigreg_weight = cfg.lambda_sigreg * cfg.sigreg_reference_batch / context.global_batch
+
+    def windows(self, batch: dict, epoch: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Earlier and later windows (B, 8, 3) and their offset Delta (B,) in frames, keyed per sample."""
+        idx = batch["scene_idx"]
+        u_offset = self.offset_random.uniform(epoch, idx, dtype=torch.float64)
+        offset = 1 + (u_offset * (NUM_ANCHORS - 1)).long().clamp_max(NUM_ANCHORS - 2)  # 1 ... 5
+        u_anchor = self.anchor_random.uniform(epoch, idx, dtype=torch.float64)
+        first = (u_anchor * (NUM_ANCHORS - offset)).long()  # 0 ... 5 - Delta
+        poses = scene_poses(batch["history"], batch["future"])
+        return windows(poses, first), windows(poses, first + offset), offset
+
+    def forward(self, tokenizer, batch: dict, out: dict, epoch: int, step: int) -> TermResult:
+        early, late, offset = self.windows(batch, epoch)
+        z1, _ = tokenizer.encode(early)
+        z2, _ = tokenizer.encode(late)
+        pred = F.mse_loss(self.predictor(z1, offset), z2)
+        gen = keyed_generator(self.seed, "sigreg", step)  # the same directions on every rank
+        c = self.cfg
+        dirs = random_directions(z1.shape[-1], c.slices, gen, z1.device)
+        stat = torch.stack(
+            [sigreg_global(z[:, k], dirs, c.knots, c.t_max) for z in (z1, z2) for k in range(z.shape[1])]
+        ).mean()
+        return TermResult(
+            {"jepa_pred": pred, "sigreg": stat}, {"jepa_pred": c.lambda_pred, "sigreg": self.sigreg_weight}
+        )

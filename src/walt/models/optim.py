@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import nn
@@ -25,7 +26,7 @@ class OptimConfig:
     lr: float
     weight_decay: float
     betas: tuple[float, float] = (0.9, 0.999)  # torch's AdamW default
-    schedule: str = "constant"  # constant | cosine
+    schedule: Literal["constant", "cosine"] = "constant"  # SCHEDULES
     warmup_steps: int = 0
     floor: float = 0.0  # cosine: the last step's rate as a fraction of the peak
     decay_vectors: bool = False  # true: decay every parameter (one group)
@@ -38,6 +39,12 @@ class OptimConfig:
             raise ValueError(f"betas {list(self.betas)}: expected two numbers in [0, 1)")
         if not 0.0 <= self.floor <= 1.0:
             raise ValueError(f"floor {self.floor}: the last step's rate is a fraction of the peak, in [0, 1]")
+        if not self.lr > 0:
+            raise ValueError(f"lr={self.lr}: must be > 0")
+        if self.weight_decay < 0:
+            raise ValueError(f"weight_decay={self.weight_decay}: must be >= 0")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps={self.warmup_steps}: must be >= 0")
 
 
 def no_weight_decay_names(module: nn.Module) -> set[str]:

@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from walt.utils.fields import count
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
@@ -34,15 +36,15 @@ class PlannerConfig:
     in_channels: int  # 3 (x, y, yaw) or the tokenizer's channels (32)
     cond_channels: int  # d_w of the world model's tokens
     cond_grid: tuple[int, int] | None = None  # (h, w) of the condition tokens, row-major
-    hidden: int = 128
-    heads: int = 4
-    dual_blocks: int = 2
-    single_blocks: int = 2
+    hidden: int = count(128)
+    heads: int = count(4)
+    dual_blocks: int = count(2, least=0)
+    single_blocks: int = count(2, least=0)
     mlp_ratio: float = 4.0
     qkv_bias: bool = True
     cond_pos: bool = True  # learned 2-D positional embedding of the condition's grid cells
     cond_pool: tuple[int, int] | None = (4, 4)  # average-pool the condition grid to (h, w) first (None: not)
-    ego_channels: int = 8  # 0: no ego-status token
+    ego_channels: int = count(8, least=0)  # 0: no ego-status token
     rope_theta: float = 10000.0
 
     def __post_init__(self) -> None:
@@ -276,6 +278,8 @@ class TrajDiT(nn.Module):
     """Velocity of the trajectory tokens z_t (B, L, C) at flow time t, given the condition.
 
     ``TrajDiT(cfg)`` or ``TrajDiT(**fields of PlannerConfig)`` (a Hydra ``_target_``)."""
+
+    config_class = PlannerConfig
 
     def __init__(self, cfg: PlannerConfig | None = None, **fields):
         super().__init__()

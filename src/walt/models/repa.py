@@ -11,9 +11,25 @@ JEPA-Traj tokenizer on the ground-truth trajectory: loss = mean over tokens and 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+
+@dataclass(frozen=True)
+class REPAConfig:
+    """REPA-Traj's settings (``planner.repa``, present for the repa objective only)."""
+
+    weight: float = 0.1  # (paper)
+    hidden: int = 512  # projector MLP width (2048 in REPA)
+
+    def __post_init__(self) -> None:
+        if self.weight < 0:
+            raise ValueError(f"weight={self.weight}: must be >= 0")
+        if self.hidden < 1:
+            raise ValueError(f"hidden={self.hidden}: must be >= 1")
 
 
 def group_tokens(hidden: torch.Tensor, groups: int) -> torch.Tensor:

@@ -17,16 +17,18 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from walt.utils.fields import count
+
 
 @dataclass(frozen=True)
 class TokenizerConfig:
-    num_poses: int = 8  # P
-    num_tokens: int = 2  # K (q = P / K waypoints per token)
-    sem_channels: int = 24
-    rec_channels: int = 8
-    hidden: int = 128
-    depth: int = 2  # transformer layers in the encoder and in the decoder
-    heads: int = 4
+    num_poses: int = count(8)  # P
+    num_tokens: int = count(2)  # K (q = P / K waypoints per token)
+    sem_channels: int = count(24)
+    rec_channels: int = count(8)
+    hidden: int = count(128)
+    depth: int = count(2)  # transformer layers in the encoder and in the decoder
+    heads: int = count(4)
     p_sem: float = 0.5  # probability of masking the whole z_sem of a sample in training
 
     def __post_init__(self) -> None:
@@ -58,7 +60,13 @@ def _mlp(c_in: int, hidden: int, c_out: int) -> nn.Sequential:
 
 
 class TrajectoryTokenizer(nn.Module):
-    """``TrajectoryTokenizer(cfg)`` or ``TrajectoryTokenizer(**fields of TokenizerConfig)`` (a Hydra ``_target_``)."""
+    """``TrajectoryTokenizer(cfg)`` or ``TrajectoryTokenizer(**fields of TokenizerConfig)`` (a Hydra ``_target_``).
+
+    Another tokenizer network is any module with this interface (``encode``, ``decode``, ``forward``,
+    ``normalize``/``denormalize``/``set_normalization``, ``config_dict``, a ``cfg`` with ``num_tokens``,
+    ``sem_channels`` and ``channels``) and a ``config_class`` whose fields its YAML section sets."""
+
+    config_class = TokenizerConfig
 
     def __init__(self, cfg: TokenizerConfig | None = None, **fields):
         super().__init__()
@@ -130,20 +138,35 @@ class TrajectoryTokenizer(nn.Module):
         return asdict(self.cfg)
 
 
-def save_tokenizer(path, tokenizer: TrajectoryTokenizer, extra: dict | None = None) -> None:
-    """Config, weights and normalisation (everything Stage 2 needs to encode and decode), atomically."""
+def tokenizer_spec(tokenizer: nn.Module) -> dict:
+    """What rebuilds ``tokenizer``'s network: its class (``_target_``) and config."""
+    cls = type(tokenizer)
+    return {"_target_": f"{cls.__module__}.{cls.__qualname__}", **tokenizer.config_dict()}
+
+
+def build_tokenizer(spec: dict) -> nn.Module:
+    """The tokenizer network a spec names (``_target_``; a spec without one is a ``TrajectoryTokenizer``'s)."""
+    from hydra.utils import get_class
+
+    fields = dict(spec)
+    target = fields.pop("_target_", f"{TrajectoryTokenizer.__module__}.{TrajectoryTokenizer.__qualname__}")
+    return get_class(target)(**fields)
+
+
+def save_tokenizer(path, tokenizer: nn.Module, extra: dict | None = None) -> None:
+    """Spec, weights and normalisation (everything Stage 2 needs to encode and decode), atomically."""
     import io
 
     from walt.utils.io import atomic_write_bytes
 
     buf = io.BytesIO()
-    torch.save({"config": tokenizer.config_dict(), "state_dict": tokenizer.state_dict(), "extra": extra or {}}, buf)
+    torch.save({"config": tokenizer_spec(tokenizer), "state_dict": tokenizer.state_dict(), "extra": extra or {}}, buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
-def load_tokenizer(path, device: str | torch.device = "cpu", frozen: bool = True) -> TrajectoryTokenizer:
+def load_tokenizer(path, device: str | torch.device = "cpu", frozen: bool = True) -> nn.Module:
     blob = torch.load(path, map_location=device, weights_only=True)
-    tok = TrajectoryTokenizer(TokenizerConfig(**blob["config"]))
+    tok = build_tokenizer(blob["config"])
     tok.load_state_dict(blob["state_dict"])
     if frozen:
         tok.eval().requires_grad_(False)

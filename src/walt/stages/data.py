@@ -9,41 +9,35 @@ from pathlib import Path
 from typing import Any
 
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
+from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
 from walt.utils.hashing import config_hash
 from walt.utils.io import atomic_write_json
 
 log = logging.getLogger(__name__)
 
-# data config keys that decide which scenes exist (batch sizes and workers do not)
-SCENE_KEYS = (
-    "splits",
-    "num_history_frames",
-    "num_future_frames",
-    "has_route",
-    "strict",
-    "skip_bad",
-    "skip_irregular",
-    "spacing_tolerance_s",
-)
 TRAINING_SPLITS = ("train", "val")  # what Stage 1 and Stage 2 train and select on
+NO_TOKENS = {"token_store": None, "token_store_hash": None, "shuffle_tokens": False}  # a stage that reads none
+# what the data stage's scene index and summary do not read (the loaders' settings)
+NOT_SCENES = ("data.shuffle_tokens", "data.eval_batch_size", "data.seed")
 
 
-def training_data_key(cfg: DictConfig, *extra: str) -> dict[str, Any]:
-    """The data config that decides a training stage's scenes: ``SCENE_KEYS`` with only the train and
-    val splits (the test split is planned and scored later, so replacing it — navtest, a private test
-    set — reuses the trained stages), plus the ``extra`` keys named."""
-    data = OmegaConf.to_container(cfg.data, resolve=True)
-    key = {k: data[k] for k in (*SCENE_KEYS, *extra)}
-    key["splits"] = {name: data["splits"].get(name) for name in TRAINING_SPLITS}
-    return key
+def training_data_unread(cfg: DictConfig, tokens: bool) -> tuple[str, ...]:
+    """The data settings a training stage overrides, so does not read: every split but train and val
+    (the test split is planned and scored later, so replacing it — navtest, a private test set — reuses
+    the trained stages), and without tokens, the blind control's shuffling."""
+    unread = tuple(f"data.splits.{n}" for n in cfg.data.splits if n not in TRAINING_SPLITS)
+    return unread if tokens else (*unread, "data.shuffle_tokens")
 
 
-def training_datamodule(cfg: DictConfig, **overrides: Any):
-    """The data module a training stage fits on: ``cfg.data`` with its train and val splits only."""
-    return instantiate(cfg.data, splits=only_splits(cfg, *TRAINING_SPLITS), **overrides)
+def training_datamodule(cfg: DictConfig, tokens: bool, **overrides: Any):
+    """The data module a training stage fits on: ``cfg.data`` with its train and val splits only, and
+    without the world model's tokens unless ``tokens``."""
+    return instantiate(
+        cfg.data, splits=only_splits(cfg, *TRAINING_SPLITS), **({} if tokens else NO_TOKENS), **overrides
+    )
 
 
 def only_splits(cfg: DictConfig, *names: str) -> dict[str, Any]:
@@ -52,7 +46,12 @@ def only_splits(cfg: DictConfig, *names: str) -> dict[str, Any]:
     return {name: (spec if name in names else None) for name, spec in cfg.data.splits.items()}
 
 
-@register_stage("data", help="index the logs of every split and summarise them", after=("world",))
+DATA_READS = Reads(("data",), NOT_SCENES)
+
+
+@register_stage(
+    "data", help="index the logs of every split and summarise them", after=("world",), reads=lambda cfg: DATA_READS
+)
 def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     from walt.data.behavior import RULE_VERSION
     from walt.data.index import INDEX_VERSION
@@ -67,11 +66,10 @@ def run_data(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
                 f"the embedded world {entry.hash} has not been generated yet: run `walt-synth` "
                 "(or `walt-train stage=world`) with the same world/scale options first"
             )
-    datamodule = instantiate(cfg.data, token_store=None, token_store_hash=None)  # the summary needs no tokens
+    datamodule = instantiate(cfg.data, **NO_TOKENS)  # the summary needs no tokens
     splits = datamodule.build_splits()
-    data_cfg = OmegaConf.to_container(cfg.data, resolve=True)
     logs = {name: [(e.name, *e.fingerprint) for e in s.index.logs] for name, s in splits.items()}
-    key = {k: data_cfg[k] for k in SCENE_KEYS} | {"index_version": INDEX_VERSION, "behavior_rule": RULE_VERSION}
+    key = keyed(cfg, DATA_READS) | {"index_version": INDEX_VERSION, "behavior_rule": RULE_VERSION}
     entry = ctx.store.entry("data", key, {"logs": config_hash(logs)})
 
     def make(work: Path) -> None:

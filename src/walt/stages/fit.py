@@ -5,7 +5,7 @@ task is built, the checkpoint callback in the entry's ``checkpoints/`` and the c
 callbacks (``conf/callbacks/``) and logger (``conf/logger/``, TensorBoard by default), resuming
 from ``last.ckpt`` after an interruption, the DDP rank rule (only global rank 0 reloads, writes and
 finalises), reloading the final (or best) checkpoint and writing ``metrics.json``. A stage says
-only what differs: how to build its data and task, what to monitor and what to save.
+only what differs: how to make its data and task (``make_task``), what to monitor and what to save.
 """
 
 from __future__ import annotations
@@ -40,14 +40,7 @@ class Fitted:
     work: Path
 
 
-Build = Callable[[], tuple[Any, Any]]  # () -> (datamodule, task), called after seeding
-
-
-def numerics(cfg: DictConfig) -> dict:
-    """What of ``cfg.trainer`` changes the trained weights, for a training stage's key: the precision
-    (``32-true`` or ``bf16-mixed``). Devices and strategy do not: the global batch and every draw are
-    the same on any number of ranks."""
-    return {"precision": str(OmegaConf.select(cfg, "trainer.precision", default="32-true"))}
+MakeTask = Callable[[], tuple[Any, Any]]  # () -> (datamodule, task), called after seeding
 
 
 def callbacks(cfg: DictConfig, work: Path, monitor: str | None) -> list:
@@ -80,12 +73,12 @@ def fit_in_entry(
     name: str,
     seed: int,
     train: DictConfig | dict,
-    build: Build,
+    make_task: MakeTask,
     monitor: str | None = None,
     extra_callbacks: tuple = (),
     compile: bool = False,
 ) -> Fitted | None:
-    """Fit the task ``build`` returns for ``train.epochs`` epochs (validating every ``train.val_every``),
+    """Fit the task ``make_task`` returns for ``train.epochs`` epochs (validating every ``train.val_every``),
     resuming from ``work/checkpoints/last.ckpt``; ``None`` on DDP ranks other than 0. ``compile``:
     train its networks under ``torch.compile`` (not part of a stage's key: compiled and eager steps
     compute the same function, differing only in float rounding, as the reduction order across DDP
@@ -95,7 +88,7 @@ def fit_in_entry(
     from walt.tasks.callbacks import DestroyProcessGroupAtExit, resume_from
 
     L.seed_everything(int(seed), workers=True)
-    datamodule, task = build()
+    datamodule, task = make_task()
     validates = datamodule.has_split("val")  # real logs may come without a val split (navtrain alone)
     if monitor and not validates:
         raise ConfigError(f"{name} selects its checkpoint on the val split: configure data.splits.val")
@@ -172,10 +165,10 @@ def write_metrics(fitted: Fitted, epochs: int, **stage_metrics) -> dict:
     return result
 
 
-def ensure_built(entry: StageEntry, build: Callable[[Path], object]) -> dict:
-    """Build ``entry`` with ``build(work)`` unless it is complete; its ``metrics.json`` (``{}`` on a
-    DDP rank other than 0, which only takes part in the fit)."""
-    entry.ensure(build)
+def ensure_built(entry: StageEntry, make: Callable[[Path], object]) -> dict:
+    """Build ``entry`` with ``make(work)`` unless it is complete (``StageEntry.ensure``); its ``metrics.json``
+    (``{}`` on a DDP rank other than 0, which only takes part in the fit)."""
+    entry.ensure(make)
     if secondary_rank():
         return {}
     return entry.metrics()

@@ -17,7 +17,8 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import TARGETS
-from walt.stages.data import SCENE_KEYS, only_splits
+from walt.stages.data import NOT_SCENES, only_splits
+from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import METRICS, StageEntry, StageStore
 from walt.utils.config import ConfigError
@@ -44,8 +45,7 @@ def plan_entry(cfg: DictConfig, split: str) -> StageEntry:
     from walt.stages.planner import planner_entry
     from walt.stages.tokens import token_inputs
 
-    data = OmegaConf.to_container(cfg.data, resolve=True)
-    scenes = {k: data[k] for k in SCENE_KEYS if k != "splits"}
+    scenes = keyed(cfg, Reads(("data",), ("data.splits", *NOT_SCENES)))["data"]  # the split's: below
     key = {
         "split": split,
         "scenes": OmegaConf.to_container(_split_config(cfg, split), resolve=True) | scenes,
@@ -63,7 +63,8 @@ def build_plans(cfg: DictConfig, split: str) -> StageEntry:
 
     from walt.eval.predictions import save_plans_npz
     from walt.stages.planner import planner_entry
-    from walt.tasks.planner import PlannerTask, open_loop_errors, plan_split
+    from walt.tasks.base import load_task
+    from walt.tasks.planner import open_loop_errors, plan_split
 
     entry = plan_entry(cfg, split)
     if entry.is_complete():
@@ -71,7 +72,7 @@ def build_plans(cfg: DictConfig, split: str) -> StageEntry:
     ckpt = planner_entry(cfg.paths.store, cfg).checkpoint
     if not ckpt.is_file():
         raise FileNotFoundError(f"{ckpt}: the planner of this experiment is not trained; run walt-train stage=planner")
-    task = PlannerTask.load_from_checkpoint(ckpt, map_location="cpu")
+    task = load_task(ckpt, map_location="cpu")
     datamodule = instantiate(cfg.data, splits=only_splits(cfg, split))
     datamodule.setup()
     dataset = datamodule.dataset(split)

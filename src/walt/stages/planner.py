@@ -9,9 +9,10 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from walt.experiments import EXPERIMENTS, TARGETS, repa_problem
-from walt.stages.data import TRAINING_SPLITS, training_data_key, training_datamodule
-from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
+from walt.experiments import EXPERIMENTS, TARGETS
+from walt.stages.data import TRAINING_SPLITS, training_data_unread, training_datamodule
+from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
+from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import PREDICTIONS, StageEntry, StageStore
 from walt.stages.tokenizer import tokenizer_entry
@@ -23,47 +24,38 @@ log = logging.getLogger(__name__)
 
 
 def uses_repa(cfg: DictConfig) -> bool:
-    return float(OmegaConf.select(cfg, "planner.repa.weight", default=0.0) or 0.0) > 0
+    """Whether the planner's objective has REPA-Traj (its ``planner.repa`` section: the repa objective)."""
+    return OmegaConf.select(cfg, "planner.repa", default=None) is not None
 
 
 def planner_tokenizer(cfg: DictConfig) -> StageEntry | None:
     """The frozen Stage 1 tokenizer the planner uses: its target (latent) or REPA's teacher (repa)."""
-    p = cfg.planner
-    if p.target == "raw" and not uses_repa(cfg):
+    if cfg.planner.target == "raw" and not uses_repa(cfg):
         return None
-    objective = OmegaConf.select(cfg, "tokenizer.objective")
-    if uses_repa(cfg) and (problem := repa_problem(p.target, objective)):
-        raise ValueError(problem)
-    if objective is None:
-        raise ValueError("a latent planner needs a Stage 1 tokenizer: use experiment=ae, jepa or walt")
+    if OmegaConf.select(cfg, "tokenizer.objective") is None:
+        raise ValueError(
+            "a latent or REPA-Traj planner needs a Stage 1 tokenizer: use experiment=ae, jepa, walt or repa"
+        )
     return tokenizer_entry(cfg.paths.store, cfg)
 
 
+def planner_reads(cfg: DictConfig) -> Reads:
+    """Stage 2 reads the seed, its own section, the trainer and the data, tokens included."""
+    return Reads(("seed", "planner", "trainer", "data"), training_data_unread(cfg, tokens=True))
+
+
 def planner_key(cfg: DictConfig) -> tuple[dict, dict]:
-    p = cfg.planner
-    if p.target not in TARGETS:
+    if cfg.planner.target not in TARGETS:
         name = OmegaConf.select(cfg, "experiment_name")
         raise ValueError(
-            f"experiment {name!r} has no Stage 2 planner (planner.target={p.target!r}); "
+            f"experiment {name!r} has no Stage 2 planner (planner.target={cfg.planner.target!r}); "
             f"choose one of experiment={', '.join(EXPERIMENTS)}"
         )
-    key = {
-        "target": p.target,
-        "model": plain(p.model),
-        "flow": plain(p.flow),
-        "optim": plain(p.optim),
-        "train": plain(p.train),
-        "seed": int(cfg.seed),
-        "trainer": numerics(cfg),
-        "data": training_data_key(cfg, "shuffle_tokens"),
-    }
-    if uses_repa(cfg):
-        key["repa"] = plain(p.repa)
     inputs = token_inputs(cfg, TRAINING_SPLITS)
     tok = planner_tokenizer(cfg)
     if tok is not None:
         inputs["tokenizer"] = tok.hash
-    return key, inputs
+    return keyed(cfg, planner_reads(cfg)), inputs
 
 
 def planner_entry(store_root: str, cfg: DictConfig) -> StageEntry:
@@ -72,18 +64,19 @@ def planner_entry(store_root: str, cfg: DictConfig) -> StageEntry:
 
 
 def build_planner(cfg: DictConfig, cond_channels: int, cond_grid, tokenizer: dict | None):
-    """The Stage 2 task for ``cfg.planner`` (condition width and grid from the token store)."""
-    from walt.tasks.planner import PlannerTask
+    """The Stage 2 task for ``cfg.planner`` (its class is ``planner.task``; condition width and grid from the
+    token store; ``tokenizer``: the frozen Stage 1 tokenizer's spec)."""
+    from hydra.utils import get_class
 
     p = cfg.planner
-    return PlannerTask(
+    return get_class(str(p.task))(
         target=p.target,
         model=plain(p.model) | {"cond_channels": int(cond_channels), "cond_grid": cond_grid},
         flow=plain(p.flow),
-        repa=plain(p.repa),
         optim=plain(p.optim),
         seed=int(cfg.seed),
         tokenizer=tokenizer,
+        **({"repa": plain(p.repa)} if uses_repa(cfg) else {}),
     )
 
 
@@ -91,7 +84,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
     import numpy as np
     import torch
 
-    from walt.models.tokenizer import load_tokenizer
+    from walt.models.tokenizer import load_tokenizer, tokenizer_spec
     from walt.tasks.callbacks import PlanFigures
     from walt.tasks.planner import open_loop_errors, plan_split
 
@@ -101,14 +94,14 @@ def _train(cfg: DictConfig, work: Path) -> None:
     if tok_path is not None and not tok_path.is_file():
         raise FileNotFoundError(f"Stage 1 tokenizer {tok_path} is missing: run walt-train stage=tokenizer first")
 
-    def build():
-        datamodule = training_datamodule(cfg, batch_size=int(p.train.batch_size))
+    def make_task():
+        datamodule = training_datamodule(cfg, True, batch_size=int(p.train.batch_size))
         datamodule.setup()  # here, so the main process knows the splits (spawned DDP ranks get a copy)
         if datamodule.token_source is None:
             raise ValueError("the planner is conditioned on world-model tokens: data.token_store is not set")
         source = datamodule.token_source
-        tok_cfg = load_tokenizer(tok_path).config_dict() if tok_path is not None else None
-        task = build_planner(cfg, source.token_shape[-1], source.grid, tok_cfg)
+        tok_spec = tokenizer_spec(load_tokenizer(tok_path)) if tok_path is not None else None
+        task = build_planner(cfg, source.token_shape[-1], source.grid, tok_spec)
         if tok_path is not None:
             task.load_stage1(tok_path)
         return datamodule, task
@@ -120,7 +113,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
         name=name,
         seed=int(cfg.seed),
         train=p.train,
-        build=build,
+        make_task=make_task,
         extra_callbacks=(PlanFigures(),),
         compile=bool(p.compile),
     )
@@ -157,6 +150,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
     help="Stage 2: train the rectified-flow planner (raw waypoints, Stage 1 latents, REPA-Traj, blind)",
     after=("tokenizer", "tokens"),
     applies=lambda cfg: OmegaConf.select(cfg, "planner.target") in TARGETS,
+    reads=planner_reads,
 )
 def run_planner(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     entry = planner_entry(cfg.paths.store, cfg)

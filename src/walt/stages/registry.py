@@ -19,6 +19,7 @@ from typing import Any
 
 from omegaconf import DictConfig
 
+from walt.stages.keys import Reads
 from walt.stages.store import StageStore
 from walt.utils.config import ConfigError
 
@@ -42,15 +43,22 @@ class Stage:
     help: str
     after: tuple[str, ...]
     applies: Callable[[DictConfig], bool]
+    reads: Callable[[DictConfig], Reads] | None = None  # the config its key is made of (walt.stages.keys)
 
 
 STAGES: dict[str, Stage] = {}
 
 
 def register_stage(
-    name: str, *, help: str, after: tuple[str, ...] = (), applies: Callable[[DictConfig], bool] | None = None
+    name: str,
+    *,
+    help: str,
+    after: tuple[str, ...] = (),
+    applies: Callable[[DictConfig], bool] | None = None,
+    reads: Callable[[DictConfig], Reads] | None = None,
 ) -> Callable[[StageFn], StageFn]:
-    """Decorator: register ``fn`` as stage ``name``, run after the stages named in ``after``."""
+    """Decorator: register ``fn`` as stage ``name``, run after the stages named in ``after``; ``reads(cfg)``
+    names the config sections its key is made of (``walt.stages.keys``), where it keys on sections."""
 
     def decorate(fn: StageFn) -> StageFn:
         if name in STAGES or name == "all":
@@ -58,7 +66,7 @@ def register_stage(
         unknown = [a for a in after if a not in STAGES]
         if unknown:
             raise ValueError(f"stage '{name}' comes after unregistered stage(s) {unknown}: register those first")
-        STAGES[name] = Stage(name, fn, help, tuple(after), applies or (lambda cfg: True))
+        STAGES[name] = Stage(name, fn, help, tuple(after), applies or (lambda cfg: True), reads)
         return fn
 
     return decorate

@@ -8,9 +8,10 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from walt.experiments import OBJECTIVES
-from walt.stages.data import TRAINING_SPLITS, training_data_key, training_datamodule
-from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
+from walt.models.terms import reads_tokens
+from walt.stages.data import TRAINING_SPLITS, training_data_unread, training_datamodule
+from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
+from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
 from walt.stages.tokens import token_inputs
@@ -19,39 +20,33 @@ from walt.utils.config import plain
 log = logging.getLogger(__name__)
 
 
+def term_classes(cfg: DictConfig) -> list[type]:
+    """The classes of the Stage 1 objective's loss terms (``tokenizer.terms``)."""
+    from hydra.utils import get_class
+
+    return [get_class(str(spec._target_)) for spec in (OmegaConf.select(cfg, "tokenizer.terms") or {}).values()]
+
+
+def tokenizer_reads_tokens(cfg: DictConfig) -> bool:
+    """Whether the objective reads the world model's tokens (a term needs ``wm_tokens``: L_WALT)."""
+    return reads_tokens(term_classes(cfg))
+
+
+def tokenizer_reads(cfg: DictConfig) -> Reads:
+    """Stage 1 reads the seed, its own section, the trainer and the data (the tokens only if a term needs them)."""
+    return Reads(("seed", "tokenizer", "trainer", "data"), training_data_unread(cfg, tokenizer_reads_tokens(cfg)))
+
+
 def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:
     """What determines the trained tokenizer, and the stage outputs it consumes."""
-    t = cfg.tokenizer
-    objective = t.objective
-    if objective not in OBJECTIVES:
+    if OmegaConf.select(cfg, "tokenizer.objective") is None:
         name = OmegaConf.select(cfg, "experiment_name")
         raise ValueError(
-            f"experiment {name!r} has no Stage 1 tokenizer (tokenizer.objective={objective!r}); "
-            f"Stage 1 runs for experiments ae, walt, jepa (and repa, which reuses jepa's)"
+            f"experiment {name!r} has no Stage 1 tokenizer (no tokenizer objective); Stage 1 runs for experiments "
+            "with one (ae, walt, jepa; repa reuses jepa's)"
         )
-    key = {
-        "objective": objective,
-        "model": plain(t.model),
-        "lambda_rec": t.lambda_rec,
-        "rec_loss": t.rec_loss,
-        "lambda_kinematics": t.lambda_kinematics,
-        "optim": plain(t.optim),
-        "train": plain(t.train),
-        "seed": int(cfg.seed),
-        "trainer": numerics(cfg),
-        "data": training_data_key(cfg),
-    }
-    inputs = {}
-    if objective == "walt":  # the only objective that reads tokens, so the only one blind ones change
-        key |= {
-            "lambda_align": t.lambda_align,
-            "align": plain(t.align),
-            "data": training_data_key(cfg, "shuffle_tokens"),
-        }
-        inputs |= token_inputs(cfg, TRAINING_SPLITS)
-    if objective == "jepa":
-        key["jepa"] = plain(t.jepa)
-    return key, inputs
+    inputs = token_inputs(cfg, TRAINING_SPLITS) if tokenizer_reads_tokens(cfg) else {}
+    return keyed(cfg, tokenizer_reads(cfg)), inputs
 
 
 def tokenizer_entry(store_root: str, cfg: DictConfig) -> StageEntry:
@@ -59,22 +54,23 @@ def tokenizer_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     return StageStore(store_root).entry("tokenizer", key, inputs)
 
 
+RECONSTRUCTION = ("lambda_rec", "rec_loss", "lambda_kinematics")  # the tokenizer section's L_rec settings
+
+
 def build_task(cfg: DictConfig, teacher_shape: tuple[int, int] | None = None):
-    """The Stage 1 task of ``cfg.tokenizer`` (walt needs the world model's token shape (M, d_w))."""
-    from walt.tasks.tokenizer import TokenizerTask
+    """The Stage 1 task of ``cfg.tokenizer`` (its class is ``tokenizer.task``); ``teacher_shape``: the world
+    model's token shape (M, d_w), for terms that read the tokens."""
+    from hydra.utils import get_class
 
     t = cfg.tokenizer
-    loss = {k: plain(t[k]) for k in ("lambda_rec", "lambda_align", "align", "jepa", "rec_loss", "lambda_kinematics")}
-    walt = t.objective == "walt" and teacher_shape is not None
-    return TokenizerTask(
+    return get_class(str(t.task))(
         model=plain(t.model),
-        objective=t.objective,
-        loss=loss,
+        terms=plain(t.terms),
+        reconstruction={k: plain(t[k]) for k in RECONSTRUCTION},
         optim=plain(t.optim),
         seed=int(cfg.seed),
-        teacher_channels=int(teacher_shape[1]) if walt else None,
-        teacher_tokens=int(teacher_shape[0]) if walt else None,
         global_batch=int(t.train.batch_size),
+        teacher_shape=tuple(teacher_shape) if teacher_shape is not None else None,
     )
 
 
@@ -82,19 +78,19 @@ def _train(cfg: DictConfig, work: Path) -> None:
     from walt.models.tokenizer import save_tokenizer
 
     t = cfg.tokenizer
-    needs_tokens = t.objective == "walt"
+    tokens = tokenizer_reads_tokens(cfg)
 
-    def build():
-        overrides = {"batch_size": int(t.train.batch_size), "group_size": int(t.train.group_size)}
-        if not needs_tokens:
-            overrides |= {"token_store": None, "token_store_hash": None}
-        datamodule = training_datamodule(cfg, **overrides)
+    def make_task():
+        batches = {"batch_size": int(t.train.batch_size), "group_size": int(t.train.group_size)}
+        datamodule = training_datamodule(cfg, tokens, **batches)
         datamodule.setup()  # here, so the main process knows the splits (spawned DDP ranks get a copy)
-        teacher = tuple(datamodule.token_source.token_shape) if needs_tokens else None
+        teacher = tuple(datamodule.token_source.token_shape) if tokens else None
         return datamodule, build_task(cfg, teacher)
 
     name = f"tokenizer_{t.objective}"
-    fitted = fit_in_entry(cfg, work, name=name, seed=int(cfg.seed), train=t.train, build=build, compile=bool(t.compile))
+    fitted = fit_in_entry(
+        cfg, work, name=name, seed=int(cfg.seed), train=t.train, make_task=make_task, compile=bool(t.compile)
+    )
     if fitted is None:
         return
     save_tokenizer(work / EXPORTS["tokenizer"], fitted.task.tokenizer, {"objective": t.objective})
@@ -115,7 +111,8 @@ def _train(cfg: DictConfig, work: Path) -> None:
     "tokenizer",
     help="Stage 1: train the dual-branch trajectory tokenizer (ae, walt, jepa; repa reuses jepa's)",
     after=("tokens",),
-    applies=lambda cfg: OmegaConf.select(cfg, "tokenizer.objective") in OBJECTIVES,
+    applies=lambda cfg: OmegaConf.select(cfg, "tokenizer.objective") is not None,
+    reads=tokenizer_reads,
 )
 def run_tokenizer(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     entry = tokenizer_entry(cfg.paths.store, cfg)

@@ -12,6 +12,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import StageEntry, StageStore, hold_lock, secondary_rank
 from walt.stages.world_model import ensure_bev, world_model_entry
@@ -22,9 +23,11 @@ SPLITS = ("train", "val", "test")
 LOCK = ".walt-cache.lock"  # in an external store: held while walt-cache writes it
 
 
+TOKENS_READS = Reads(("tokens",))  # dtype, pool, shard_rows (batch_size and rebuild are not keyed)
+
+
 def tokens_entry(store_root: str, cfg: DictConfig) -> StageEntry:
-    t = cfg.tokens
-    key = {"dtype": t.dtype, "pool": t.pool, "shard_rows": t.shard_rows}
+    key = keyed(cfg, TOKENS_READS)
     return StageStore(store_root).entry("tokens", key, {"world_model": world_model_entry(store_root, cfg).hash})
 
 
@@ -298,6 +301,7 @@ def _applies(cfg: DictConfig) -> bool:
     help="encode every scene with the frozen world model (or world_model.encoder) into the token store (walt-cache)",
     after=("world_model",),
     applies=_applies,
+    reads=lambda cfg: TOKENS_READS,
 )
 def run_tokens(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     from walt.data.token_store import TokenStore

@@ -9,7 +9,8 @@ from typing import Any
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from walt.stages.fit import ensure_built, fit_in_entry, numerics, write_metrics
+from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
+from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
 from walt.stages.world import world_entry
@@ -26,17 +27,11 @@ def bev_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     return StageStore(store_root).entry("bev", bev_key(world.hash, Grid(**plain(cfg.world_model.grid))))
 
 
+WORLD_MODEL_READS = Reads(("world_model", "trainer"))  # its own section (world_model.seed included) and the trainer
+
+
 def world_model_entry(store_root: str, cfg: DictConfig) -> StageEntry:
-    wm = cfg.world_model
-    key = {
-        "name": wm.name,
-        "model": model_config(cfg),
-        "pos_weight": wm.pos_weight,
-        "optim": plain(wm.optim),
-        "train": plain(wm.train),
-        "seed": int(wm.seed),
-        "trainer": numerics(cfg),
-    }
+    key = keyed(cfg, WORLD_MODEL_READS)
     return StageStore(store_root).entry("world_model", key, {"bev": bev_entry(store_root, cfg).hash})
 
 
@@ -83,19 +78,21 @@ def model_config(cfg: DictConfig) -> dict:
 
 
 def _train(cfg: DictConfig, bev_dir: Path, work: Path) -> None:
-    from walt.tasks.world_model import WorldModelTask
+    from walt.tasks.world_model import WorldModelPretraining
     from walt.world_model.bev_cache import BevArrays
     from walt.world_model.data import BevDataModule
     from walt.world_model.model import save_encoder
 
     wm = cfg.world_model
 
-    def build():
+    def make_task():
         train = BevArrays(bev_dir, "train")
         data = BevDataModule(
             train, BevArrays(bev_dir, "val"), int(wm.train.batch_size), int(wm.seed), int(wm.num_workers)
         )
-        return data, WorldModelTask(model=model_config(cfg), pos_weight=float(wm.pos_weight), optim=plain(wm.optim))
+        return data, WorldModelPretraining(
+            model=model_config(cfg), pos_weight=float(wm.pos_weight), optim=plain(wm.optim)
+        )
 
     fitted = fit_in_entry(
         cfg,
@@ -103,7 +100,7 @@ def _train(cfg: DictConfig, bev_dir: Path, work: Path) -> None:
         name="world_model",
         seed=int(wm.seed),
         train=wm.train,
-        build=build,
+        make_task=make_task,
         monitor="val/loss",
         compile=bool(wm.compile),
     )
@@ -138,6 +135,7 @@ def _best_score(ckpt) -> float:
     applies=lambda cfg: (
         OmegaConf.select(cfg, "world_model.kind") == "embedded" and OmegaConf.select(cfg, "world.kind") == "embedded"
     ),
+    reads=lambda cfg: WORLD_MODEL_READS,
 )
 def run_world_model(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     if cfg.world_model.kind != "embedded":

@@ -7,6 +7,20 @@ import lightning as L
 from walt.models.objectives import Terms
 from walt.models.optim import OptimConfig, configure_optimizer
 
+TASK_CLASS = "walt_task_class"  # the checkpoint key naming the task's class (``load_task``)
+
+
+def load_task(path, **kwargs) -> L.LightningModule:
+    """The task a walt checkpoint holds, as the class that saved it (``LatentPlanner``, ``REPATrajPlanner``,
+    ``TokenizerPretraining``, ...): ``load_from_checkpoint`` of that class."""
+    import torch
+    from hydra.utils import get_class
+
+    target = torch.load(path, map_location="cpu", weights_only=False, mmap=True).get(TASK_CLASS)
+    if target is None:
+        raise ValueError(f"{path}: no {TASK_CLASS} in this checkpoint (not written by a walt training stage)")
+    return get_class(target).load_from_checkpoint(path, **kwargs)
+
 
 class TrainingTask(L.LightningModule):
     """A LightningModule whose ``hparams.optim`` holds an :class:`~walt.models.optim.OptimConfig`;
@@ -27,6 +41,9 @@ class TrainingTask(L.LightningModule):
             self.log(f"{prefix}/{name}", value, sync_dist=True, batch_size=batch_size, prog_bar=name == "loss")
         for name, value in terms.stats.items():
             self.log(f"{prefix}/{name}", value, batch_size=batch_size)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint[TASK_CLASS] = f"{type(self).__module__}.{type(self).__qualname__}"
 
     def configure_optimizers(self):
         return configure_optimizer(self, OptimConfig(**self.hparams.optim), total_steps(self.trainer))

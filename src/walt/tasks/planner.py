@@ -1,4 +1,6 @@
-"""Stage 2's LightningModule ``PlannerTask`` (every variant: raw, ae, jepa, repa, walt, blind)."""
+"""Stage 2's LightningModules: ``PlannerTask`` is the shared machinery; ``planner.task`` (set by the planner's
+objective, ``conf/planner/objective/``) names the class: ``LatentPlanner`` (raw, ae, jepa, walt, blind) or
+``REPATrajPlanner`` (repa)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from tqdm.auto import tqdm
 from walt.models.flow import RectifiedFlow
 from walt.models.objectives import PlannerObjective
 from walt.models.targets import TrajectoryTarget
-from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer, load_tokenizer
+from walt.models.tokenizer import TrajectoryTokenizer, build_tokenizer, load_tokenizer
 from walt.tasks.base import TrainingTask
 
 # The frozen Stage 1 tokenizer stays in eval mode on purpose; Lightning warns about any such module.
@@ -32,26 +34,45 @@ def open_loop_errors(pred: torch.Tensor, target: torch.Tensor) -> dict[str, torc
 
 class PlannerTask(TrainingTask):
     """Stage 2: rectified flow on the planner target (``raw`` waypoints or a frozen tokenizer's
-    ``latent``), with REPA-Traj when ``repa.weight`` > 0. ``model``: the network's config
-    (``_target_`` and arguments); ``tokenizer``: the frozen Stage 1 tokenizer's config (the latent
+    ``latent``), with REPA-Traj given ``repa`` (``walt.models.repa.REPAConfig``). ``model``: the network's
+    spec (``_target_`` and arguments); ``tokenizer``: the frozen Stage 1 tokenizer's spec (the latent
     target's, or REPA-Traj's teacher); ``optim``: ``OptimConfig``."""
 
     networks = ("net",)
+    uses_repa = False  # whether this task's objective has the REPA-Traj term
 
     def __init__(
-        self, target: str, model: dict, flow: dict, repa: dict, optim: dict, seed: int, tokenizer: dict | None = None
+        self,
+        target: str,
+        model: dict,
+        flow: dict,
+        optim: dict,
+        seed: int,
+        tokenizer: dict | None = None,
+        repa: dict | None = None,
     ):
         super().__init__()
         self.save_hyperparameters()
+        if (repa is not None) != self.uses_repa:
+            raise ValueError(f"{type(self).__name__} {'needs' if self.uses_repa else 'takes no'} REPA-Traj settings")
         if target == "latent" and tokenizer is None:
             raise ValueError("a latent planner needs its Stage 1 tokenizer's config")
-        stage1 = TrajectoryTokenizer(TokenizerConfig(**tokenizer)) if target == "latent" else None
+        stage1 = build_tokenizer(tokenizer) if target == "latent" else None
         self.target = TrajectoryTarget(target, stage1)
         n, c = self.target.shape
         self.net = instantiate(model, num_tokens=n, in_channels=c)
         self.flow = RectifiedFlow(seed, flow["steps"])
         self.sample_seed = int(flow["sample_seed"])
         self.objective = PlannerObjective(self.flow, (n, self.net.cfg.hidden), repa, tokenizer)
+
+    @classmethod
+    def config_problems(cls, cfg) -> list[str]:
+        """What this task needs of the composed config (checked at start-up, ``walt.stages.preflight``)."""
+        from omegaconf import OmegaConf
+
+        if OmegaConf.select(cfg, "planner.target") == "latent" and OmegaConf.select(cfg, "tokenizer.objective") is None:
+            return ["planner.target=latent needs a Stage 1 tokenizer: choose an experiment with one (ae, jepa, walt)"]
+        return []
 
     # ------------------------------------------------------------------ Stage 1
 
@@ -135,6 +156,36 @@ class PlannerTask(TrainingTask):
         for name, value in self.pdm.compute().items():  # already gathered over the ranks
             self.log(f"test/{name}", value.float(), rank_zero_only=True)
         self.pdm.reset()
+
+
+class LatentPlanner(PlannerTask):
+    """Stage 2 of raw, ae, jepa, walt and blind: the flow loss on raw waypoints or a tokenizer's latents."""
+
+
+class REPATrajPlanner(PlannerTask):
+    """Stage 2 of repa: the raw planner's flow loss plus REPA-Traj, its trajectory stream aligned with the
+    frozen JEPA-Traj tokenizer's z_sem (the jepa experiment's, same seed)."""
+
+    uses_repa = True
+
+    @classmethod
+    def config_problems(cls, cfg) -> list[str]:
+        from hydra.utils import get_class
+        from omegaconf import OmegaConf
+
+        from walt.tasks.tokenizer import JEPATrajPretraining
+
+        if found := super().config_problems(cfg):
+            return found
+        target, task = OmegaConf.select(cfg, "planner.target"), OmegaConf.select(cfg, "tokenizer.task")
+        jepa = task is not None and issubclass(get_class(str(task)), JEPATrajPretraining)
+        if target == "raw" and jepa:
+            return []
+        return [
+            "REPA-Traj (planner.objective=repa) aligns a raw-target planner with the JEPA-Traj tokenizer; got "
+            f"planner.target={target!r}, tokenizer.objective={OmegaConf.select(cfg, 'tokenizer.objective')!r} "
+            "(use experiment=repa)"
+        ]
 
 
 @torch.no_grad()

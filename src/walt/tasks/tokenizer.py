@@ -1,4 +1,8 @@
-"""Stage 1's LightningModule: the trajectory tokenizer trained with its ``TokenizerObjective``."""
+"""Stage 1's LightningModules: the trajectory tokenizer trained with its ``TokenizerObjective``.
+
+``TokenizerTask`` is the shared machinery; the objective's YAML (``conf/tokenizer/objective/``) names the
+class that trains it (``tokenizer.task``): ``TokenizerPretraining`` (ae, walt) or ``JEPATrajPretraining``
+(jepa, and repa's teacher)."""
 
 from __future__ import annotations
 
@@ -7,7 +11,9 @@ import math
 import torch
 from hydra.utils import instantiate
 
+from walt.models.jepa import JEPATrajTerm
 from walt.models.objectives import TokenizerObjective
+from walt.models.terms import LossTerm, TermContext
 from walt.tasks.base import TrainingTask
 
 
@@ -18,44 +24,49 @@ def trajectory_errors(pred: torch.Tensor, target: torch.Tensor) -> dict[str, tor
     return {"ade": dist.mean(), "fde": dist[:, -1].mean(), "heading_deg": dh.abs().mean() * 180.0 / math.pi}
 
 
+def build_term(spec: dict, context: TermContext) -> LossTerm:
+    """A loss-term plug-in from its spec (``_target_`` and settings)."""
+    from hydra.utils import get_class
+
+    settings = dict(spec)
+    return get_class(settings.pop("_target_"))(context, **settings)
+
+
 class TokenizerTask(TrainingTask):
-    """``model``: the tokenizer's config (``_target_`` and arguments); ``loss``: the objective's
-    weights and settings (``TokenizerObjective``'s keyword arguments); ``optim``: ``OptimConfig``."""
+    """Stage 1. ``model``: the tokenizer network's spec (``_target_`` and config); ``terms``: the objective's
+    loss-term specs by name (``walt.models.terms``); ``reconstruction``: ``lambda_rec``, ``rec_loss``,
+    ``lambda_kinematics``; ``optim``: ``OptimConfig``; ``teacher_shape``: (M, d_w) of the world model's
+    tokens, for terms that read them; ``global_batch``: the batch over all ranks."""
 
     networks = ("tokenizer",)
+    required_term: type[LossTerm] | None = None  # a term the objective of this task must have
 
     def __init__(
         self,
         model: dict,
-        objective: str,
-        loss: dict,
+        terms: dict,
+        reconstruction: dict,
         optim: dict,
         seed: int,
-        teacher_channels: int | None = None,
-        teacher_tokens: int | None = None,
-        global_batch: int | None = None,
+        global_batch: int,
+        teacher_shape: tuple[int, int] | None = None,
     ):
         super().__init__()
         self.save_hyperparameters()
         self.tokenizer = instantiate(model)
-        self.objective = TokenizerObjective(
-            objective,
-            self.tokenizer.cfg,
-            seed=seed,
-            teacher_channels=teacher_channels,
-            teacher_tokens=teacher_tokens,
-            global_batch=global_batch,
-            **loss,
-        )
+        shape = tuple(int(v) for v in teacher_shape) if teacher_shape is not None else None
+        context = TermContext(self.tokenizer.cfg, int(seed), int(global_batch), shape)
+        built = {name: build_term(spec, context) for name, spec in terms.items()}
+        if self.required_term is not None and not any(isinstance(t, self.required_term) for t in built.values()):
+            raise ValueError(f"{type(self).__name__} trains an objective with a {self.required_term.__name__}")
+        self.objective = TokenizerObjective(self.tokenizer.cfg.p_sem, int(seed), built, **reconstruction)
 
     def setup(self, stage: str) -> None:
         dm = getattr(self.trainer, "datamodule", None)
-        if stage == "fit" and dm is not None:  # normalisation (and the teacher's centre) from the train split only
+        if stage == "fit" and dm is not None:  # normalisation (and the terms' statistics) from the train split only
             train = dm.dataset("train")
             self.tokenizer.set_normalization(torch.from_numpy(train.index.arrays["trajectory"]).to(self.device))
-            alignment = self.objective.alignment
-            if alignment is not None and alignment.centre_teacher:
-                alignment.set_teacher_mean(torch.from_numpy(train.token_mean()))
+            self.objective.setup(train)
 
     def training_step(self, batch, batch_idx):
         terms, _ = self.objective(self.tokenizer, batch, self.current_epoch, self.global_step)
@@ -75,3 +86,13 @@ class TokenizerTask(TrainingTask):
         super().optimizer_step(*args, **kwargs)
         # part of the step, not of a batch-end hook: a checkpoint taken after any batch holds it
         self.objective.after_step()
+
+
+class TokenizerPretraining(TokenizerTask):
+    """Stage 1 of ae (L_rec alone) and walt (L_rec + lambda_align L_WALT): the dual-branch tokenizer."""
+
+
+class JEPATrajPretraining(TokenizerTask):
+    """Stage 1 of jepa, whose tokenizer is also repa's teacher: L_rec + JEPA-Traj with SIGReg."""
+
+    required_term = JEPATrajTerm

@@ -1,4 +1,4 @@
-"""``WorldModelTask``: learn the embedded world model by predicting the next 2 s of BEV."""
+"""``WorldModelPretraining``: learn the embedded world model by predicting the next 2 s of BEV."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from walt.tasks.base import TrainingTask
 from walt.world_model.bev import DYNAMIC
 
 
-class WorldModelTask(TrainingTask):
+class WorldModelPretraining(TrainingTask):
     """BCE on the future dynamic layers (+0.5 ... +2.0 s), positives weighted by ``pos_weight``; IoU
     per layer on val. ``model``: the world model's config (``_target_`` and arguments)."""
 

@@ -14,17 +14,19 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from walt.utils.fields import count
+
 
 @dataclass(frozen=True)
 class WorldModelConfig:
     in_channels: int = 15  # len(walt.world_model.bev.CHANNELS); the stage derives it
     out_channels: int = 12  # 3 dynamic layers x 4 future frames; derived
     raster: int = 64  # input size in pixels (square): world_model.grid.size; derived
-    grid: int = 8  # tokens per side: M = grid^2
-    width: int = 16  # channels of the first convolution (doubling per stride)
-    d_model: int = 128  # d_w, the token width
-    layers: int = 2
-    heads: int = 4
+    grid: int = count(8)  # tokens per side: M = grid^2
+    width: int = count(16)  # channels of the first convolution (doubling per stride)
+    d_model: int = count(128)  # d_w, the token width
+    layers: int = count(2)
+    heads: int = count(4)
 
     def __post_init__(self) -> None:
         ratio = self.raster // self.grid
@@ -106,6 +108,8 @@ class BevDecoder(nn.Module):
 
 class BevWorldModel(nn.Module):
     """``BevWorldModel(cfg)`` or ``BevWorldModel(**fields of WorldModelConfig)`` (a Hydra ``_target_``)."""
+
+    config_class = WorldModelConfig
 
     def __init__(self, cfg: WorldModelConfig | None = None, **fields):
         super().__init__()

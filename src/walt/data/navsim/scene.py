@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 FRAME_INTERVAL_US = 500_000  # key frames are 0.5 s apart
 NUM_TRAJECTORY_POSES = 8  # the 4 s planning target
+EGO_STATUS_CHANNELS = 8  # velocity (2), acceleration (2), driving command one-hot (4)
 
 
 @dataclass(frozen=True)

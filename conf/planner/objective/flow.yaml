@@ -1,0 +1,4 @@
+# @package planner
+# The rectified-flow loss alone (raw, ae, jepa, walt, blind).
+objective: flow
+task: walt.tasks.LatentPlanner
