@@ -129,23 +129,25 @@ class StopAfterFirstEpoch(L.Callback):
         trainer.should_stop = True  # after the epoch's checkpoint, like a job killed at that boundary
 
 
-def _straight_and_resumed(build, dm, tmp_path: Path):
+def _straight_and_resumed(build, dm, tmp_path: Path, extra=lambda: ()):
     """The task ``build()`` makes, fitted 3 epochs straight, and fitted 1 epoch, stopped, then resumed
-    from that checkpoint to 3 epochs."""
-    from lightning.pytorch.callbacks import ModelCheckpoint
+    from that checkpoint to 3 epochs (``extra()``: more callbacks of every fit)."""
+    from walt.tasks.callbacks import ResumeCheckpoint  # what the stages resume from: a checkpoint per epoch
 
     def fit(dirpath: Path, callbacks=(), ckpt=None):
         torch.manual_seed(0)
         task = build()
+        dirpath.mkdir(parents=True, exist_ok=True)
         trainer = L.Trainer(
             accelerator="cpu",
             max_epochs=3,
+            enable_checkpointing=False,
             logger=False,
             enable_progress_bar=False,
             enable_model_summary=False,
             num_sanity_val_steps=0,
             limit_val_batches=0,
-            callbacks=[ModelCheckpoint(dirpath=dirpath, save_last=True, save_top_k=0), *callbacks],
+            callbacks=[ResumeCheckpoint(dirpath / "last.ckpt"), *callbacks, *extra()],
         )
         trainer.fit(task, dm, ckpt_path=ckpt)
         return task
@@ -171,16 +173,19 @@ def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
 
 
 @pytest.mark.slow
-def test_an_interrupted_tokenizer_resumes_to_the_same_weights(root, tmp_path):
-    """Stage 1 of walt (batches of same-log groups, the logit scale's own learning rate, masked z_sem):
-    a run stopped after its first epoch and resumed from its checkpoint ends with the straight run's weights."""
-    from walt.stages.tokenizer import build_task
+@pytest.mark.parametrize("ema", [None, 0.9])
+def test_an_interrupted_tokenizer_resumes_to_the_same_weights(root, tmp_path, ema):
+    """Stage 1 of walt (batches of same-log groups, the logit scale's own learning rate, masked z_sem), also
+    with an EMA of its weights (the average is in the checkpoint): a run stopped after its first epoch and
+    resumed from its checkpoint ends with the straight run's weights."""
+    from walt.stages.tokenizer import build_task, weight_averaging
 
     walt_train(root, "experiment=raw", "eval.progress=false")  # the tiny world and tokens
     cfg = _cfg(root, "experiment=walt")
     dm = instantiate(cfg.data, batch_size=16, group_size=4, progress=False)
     dm.setup()
-    straight, resumed = _straight_and_resumed(lambda: build_task(cfg, tuple(dm.token_source.token_shape)), dm, tmp_path)
+    build = lambda: build_task(cfg, tuple(dm.token_source.token_shape))  # noqa: E731
+    straight, resumed = _straight_and_resumed(build, dm, tmp_path, lambda: weight_averaging(ema))
     for (name, p), q in zip(straight.named_parameters(), resumed.parameters(), strict=True):
         assert torch.allclose(p, q, atol=1e-6), name
 

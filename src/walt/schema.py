@@ -591,8 +591,13 @@ class TokenizerSection:
     rec_loss: Literal[REC_LOSSES] = "paper"
     lambda_kinematics: float = nonneg(0.0)
     optim: OptimConfig
+    ema_decay: float | None = None  # ours: the exported tokenizer is an EMA of the weights
     compile: bool = False
     train: TokenizerTrain = field(default_factory=TokenizerTrain)
+
+    def __post_init__(self) -> None:
+        if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay={self.ema_decay}: the moving average's decay per step, in (0, 1)")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -74,6 +74,16 @@ def build_task(cfg: DictConfig, teacher_shape: tuple[int, int] | None = None):
     )
 
 
+def weight_averaging(decay: float | None) -> tuple:
+    """Lightning's EMA of the weights (ours, beyond the paper), updated after every optimiser step: val
+    metrics are the average's, and the checkpoint's (so the exported tokenizer's) weights are the average."""
+    if decay is None:
+        return ()
+    from lightning.pytorch.callbacks import EMAWeightAveraging
+
+    return (EMAWeightAveraging(decay=float(decay), use_buffers=False),)  # buffers: the train statistics, exact
+
+
 def _train(cfg: DictConfig, work: Path) -> None:
     from walt.models.tokenizer import save_tokenizer
 
@@ -89,7 +99,14 @@ def _train(cfg: DictConfig, work: Path) -> None:
 
     name = f"tokenizer_{t.objective}"
     fitted = fit_in_entry(
-        cfg, work, name=name, seed=int(cfg.seed), train=t.train, make_task=make_task, compile=bool(t.compile)
+        cfg,
+        work,
+        name=name,
+        seed=int(cfg.seed),
+        train=t.train,
+        make_task=make_task,
+        extra_callbacks=weight_averaging(t.ema_decay),
+        compile=bool(t.compile),
     )
     if fitted is None:
         return

@@ -62,11 +62,22 @@ class TokenizerTask(TrainingTask):
         self.objective = TokenizerObjective(self.tokenizer.cfg.p_sem, int(seed), built, **reconstruction)
 
     def setup(self, stage: str) -> None:
-        dm = getattr(self.trainer, "datamodule", None)
-        if stage == "fit" and dm is not None:  # normalisation (and the terms' statistics) from the train split only
-            train = dm.dataset("train")
-            self.tokenizer.set_normalization(torch.from_numpy(train.index.arrays["trajectory"]).to(self.device))
-            self.objective.setup(train)
+        if stage == "fit":
+            self.fit_statistics()
+
+    def configure_model(self) -> None:
+        # Lightning's weight averaging copies the module when fitting starts, after this hook and before
+        # ``setup``: the copy must hold the train statistics already
+        self.fit_statistics()
+
+    def fit_statistics(self) -> None:
+        """Normalisation (and the terms' statistics) from the train split only; the same on every call."""
+        dm = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+        if dm is None or "train" not in getattr(dm, "datasets", {}):
+            return
+        train = dm.dataset("train")
+        self.tokenizer.set_normalization(torch.from_numpy(train.index.arrays["trajectory"]).to(self.device))
+        self.objective.setup(train)
 
     def training_step(self, batch, batch_idx):
         terms, _ = self.objective(self.tokenizer, batch, self.current_epoch, self.global_step)
