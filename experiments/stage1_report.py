@@ -19,7 +19,8 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from walt._conf import config_dir
-from walt.models.alignment import retrieval_accuracy
+from walt.models.alignment import AlignmentTerm, retrieval_accuracy
+from walt.models.terms import find_term
 from walt.models.tokenizer import load_tokenizer
 from walt.stages.tokenizer import tokenizer_entry
 from walt.tasks.base import load_task
@@ -57,7 +58,7 @@ def main() -> None:
         )
         if experiment == "walt":
             task = load_task(entry.checkpoint, map_location="cpu")
-            align = task.objective.terms["align"].alignment
+            align = find_term(task.objective, AlignmentTerm).alignment
             with torch.no_grad():
                 u = align.student(task.tokenizer.encode(batch["trajectory"])[0])
                 h = align.teacher(batch["wm_tokens"])

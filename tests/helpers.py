@@ -139,6 +139,8 @@ class KillDuring(Callback):
     """SIGKILL this process while ``task`` (a training task's class name) trains, after batch ``batch``
     of ``epoch``: a job killed in the middle of a stage, as ``kill -9`` or the OOM killer would."""
 
+    observes_only = True  # it changes nothing a finished stage holds: not part of the stage's key
+
     def __init__(self, task: str, epoch: int = 1, batch: int = 0):
         self.task, self.epoch, self.batch = task, int(epoch), int(batch)
 

@@ -1,6 +1,7 @@
 """Every shipped config composes; the data, trainer and every experiment's tasks instantiate from it;
 the code's defaults are the YAML's; derived values are derived and dead keys are gone."""
 
+import re
 from pathlib import Path
 
 import hydra
@@ -431,3 +432,22 @@ def test_the_default_scale_is_the_component_files(tmp_path):
         assert OmegaConf.to_container(with_preset.tokenizer) == OmegaConf.to_container(
             _compose(tmp_path, [f"experiment={experiment}"]).tokenizer
         )
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["experiment=repa", "planner.repa.weight=0"], "planner.repa.weight=0: must be > 0"),
+        (["experiment=ae", "+planner.repa={weight:0.3,hidden:8}"], "LatentPlanner takes no planner.repa"),
+        (["experiment=repa", "planner.task=walt.tasks.LatentPlanner"], "LatentPlanner takes no planner.repa"),
+        (["experiment=ae", "tokenizer.task=walt.tasks.JEPATrajPretraining"], "with a JEPATrajTerm term"),
+        (["experiment=ae", "tokenizer.task=walt.tasks.LatentPlanner"], "not a TokenizerTask"),
+    ],
+)
+def test_a_task_and_its_objective_go_together(tmp_path, overrides, message):
+    """The task class and the objective's sections are chosen together: a mismatch is refused at start-up
+    (not after the world, the world model and Stage 1 have run)."""
+    from walt.stages.preflight import ConfigError, check
+
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        check(_compose(tmp_path, ["scale=tiny", *overrides]))

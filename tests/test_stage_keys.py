@@ -172,7 +172,8 @@ def test_a_stage_without_tokens_does_not_key_on_them(tmp_path):
 def test_the_key_is_the_sections_as_composed(tmp_path):
     cfg = _compose(tmp_path, "experiment=jepa")
     key = keyed(cfg, STAGES["tokenizer"].reads(cfg))
-    assert set(key) == {"seed", "tokenizer", "trainer", "data"}
+    assert set(key) == {"seed", "tokenizer", "trainer", "callbacks", "data"}
+    assert key["callbacks"] == {}  # the shipped callbacks only observe
     assert key["tokenizer"]["terms"]["jepa"]["predictor"] == {"hidden": 32, "depth": 1, "heads": 2}
     assert "compile" not in key["tokenizer"] and "num_workers" not in key["data"]
     assert key["trainer"] == {"precision": "32-true"}
@@ -218,3 +219,17 @@ def _tokenizer_entries(root, objective: str, seed: int):
         and json.loads((p / "stage.json").read_text())["config"]["tokenizer"]["objective"] == objective
         and json.loads((p / "stage.json").read_text())["config"]["seed"] == seed
     ]
+
+
+def test_a_callback_that_changes_training_is_keyed(tmp_path):
+    """Early stopping changes what a stage trains: it keys the stage; Lightning's observers (a progress bar,
+    the learning-rate monitor) and a callback class that says ``observes_only`` do not."""
+    base = _entry(_compose(tmp_path, "experiment=ae"), "tokenizer").hash
+    stop = "+callbacks.stop={_target_:lightning.pytorch.callbacks.EarlyStopping,monitor:val/ade,patience:1}"
+    assert _entry(_compose(tmp_path, "experiment=ae", stop), "tokenizer").hash != base
+    for observer in (
+        "+callbacks.bar={_target_:lightning.pytorch.callbacks.RichProgressBar}",
+        "+callbacks.kill={_target_:helpers.KillDuring,task:TokenizerPretraining}",
+        "callbacks=none",
+    ):
+        assert _entry(_compose(tmp_path, "experiment=ae", observer), "tokenizer").hash == base, observer

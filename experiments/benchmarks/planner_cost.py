@@ -23,9 +23,10 @@ from dataclasses import asdict
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from walt.analysis.flops import head_flops
-from walt.models.tokenizer import TokenizerConfig
+from walt.models.tokenizer import TokenizerConfig, tokenizer_config
 from walt.tasks.planner import PlannerTask
 from walt.utils.machine import describe
 
@@ -81,7 +82,7 @@ def make(target: str) -> PlannerTask:
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         cfg = compose("train", overrides=[f"experiment={experiment}"])
     torch.manual_seed(0)
-    tok = asdict(TokenizerConfig(**{k: v for k, v in cfg.tokenizer.model.items() if k != "_target_"}))
+    tok = asdict(tokenizer_config(OmegaConf.to_container(cfg.tokenizer.model, resolve=True)))
     task = build_planner(cfg, 128, (8, 8), tok if target == "latent" else None)
     task.target.fit(batch_of(512)["trajectory"])
     return task

@@ -15,7 +15,8 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from walt._conf import config_dir
-from walt.models.alignment import retrieval_accuracy
+from walt.models.alignment import AlignmentTerm, retrieval_accuracy
+from walt.models.terms import find_term
 from walt.stages.data import only_splits
 from walt.tasks.base import load_task
 from walt.tasks.tokenizer import trajectory_errors
@@ -38,7 +39,7 @@ def main() -> None:
     for item in args.entries:
         label, _, entry = item.partition("=")
         task = load_task(Path(entry) / "checkpoints" / "last.ckpt", map_location="cpu")
-        align = task.objective.terms["align"].alignment
+        align = find_term(task.objective, AlignmentTerm).alignment
         with torch.no_grad():
             z_sem, z_rec = task.tokenizer.encode(batch["trajectory"])
             err = trajectory_errors(task.tokenizer.decode(torch.cat([z_sem, z_rec], -1)), batch["trajectory"])

@@ -63,6 +63,8 @@ def main() -> None:
         label, _, folders = item.partition("=")
         parts = [curves(Path(f), tags, args.experiment) for f in folders.split(":")]
         data[label] = {t: sorted(set().union(*(p[t] for p in parts))) for t in tags}
+    if empty := [t for t in tags if not any(d[t] for d in data.values())]:  # e.g. train/walt, L_WALT's old name
+        raise SystemExit(f"no run logged {empty}: check the tag names (L_WALT is train/align, val/align)")
     fig, axes = plt.subplots(1, len(tags), figsize=(4.5 * len(tags), 3.4), squeeze=False)
     for ax, tag in zip(axes[0], tags, strict=True):
         for label, c in data.items():

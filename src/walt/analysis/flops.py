@@ -19,7 +19,7 @@ from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
 from walt.models.planner import PlannerConfig, TrajDiT
-from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer
+from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer, tokenizer_config
 
 
 def count_flops(fn: Callable[[], object]) -> int:
@@ -137,7 +137,7 @@ def budget_flops(budget: Mapping[str, object]) -> BudgetFlops:
     model["cond_pool"] = None
     fields = {k: v for k, v in model.items() if k != "_target_"}
     shape = PlannerConfig(num_tokens=8, in_channels=3, cond_channels=channels, cond_grid=grid, **fields)
-    tok = TokenizerConfig(**{k: v for k, v in cfg.tokenizer.model.items() if k != "_target_"})
+    tok = tokenizer_config(OmegaConf.to_container(cfg.tokenizer.model, resolve=True))
     return BudgetFlops(
         flops=head_flops(model, grid[0] * grid[1], channels, grid, tok),
         cond_grid=grid,

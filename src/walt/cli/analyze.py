@@ -104,6 +104,8 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
     from omegaconf import OmegaConf
 
     from walt.analysis.correspondence import CASES, bev_image, correspondence, draw_case, pick_cases, token_grid
+    from walt.models.alignment import AlignmentTerm
+    from walt.models.terms import find_term
     from walt.stages.world_model import bev_entry
     from walt.tasks.base import load_task
     from walt.world_model.bev import Grid
@@ -138,7 +140,7 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
             axes[row, col].set_title(f"{name}: {found[col]}", fontsize=8)
         if name == "walt" and variants[name].has("tokenizer"):
             tok_ckpt = variants[name].entry("tokenizer").checkpoint
-            align = load_task(tok_ckpt, map_location="cpu").objective.terms["align"].alignment
+            align = find_term(load_task(tok_ckpt, map_location="cpu").objective, AlignmentTerm).alignment
             with torch.no_grad():
                 z = task.sample(batch, sample_seed=sample_seeds[0]) * task.target.std + task.target.mean  # z_A
                 sem = z[..., : task.target.tokenizer.cfg.sem_channels]

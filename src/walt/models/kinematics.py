@@ -42,3 +42,10 @@ def kinematic_l1(pred: torch.Tensor, target: torch.Tensor, dt: float = DT) -> to
     a, b = kinematics(pred, dt), kinematics(target, dt)
     per_plan = sum((a[k] - b[k]).abs().flatten(1).sum(1) / tau for k, tau in EC_THRESHOLDS.items())
     return per_plan.mean()
+
+
+def kinematic_errors(pred: torch.Tensor, target: torch.Tensor, dt: float = DT) -> dict[str, torch.Tensor]:
+    """The mean absolute error of each of EC's four signals, in its own unit (m/s^2, m/s^3, rad/s, rad/s^2):
+    (B, P, 3) x 2 -> ``{signal: scalar}``."""
+    a, b = kinematics(pred, dt), kinematics(target, dt)
+    return {k: (a[k] - b[k]).abs().mean() for k in EC_THRESHOLDS}

@@ -3,9 +3,10 @@
 ``TokenizerObjective`` is Stage 1's loss (WALT paper, Eq. for L_Stage1): ``lambda_rec * L_rec``
 (``REC_LOSSES``) plus the objective's loss-term plug-ins (``walt.models.terms``): L_WALT for walt
 (``walt.models.alignment.AlignmentTerm``), JEPA-Traj for jepa (``walt.models.jepa.JEPATrajTerm``), none
-for ae. ``PlannerObjective`` is Stage 2's: the rectified-flow loss plus, for REPA-Traj, ``weight * (1 -
-cos)`` between the projected trajectory stream and the frozen JEPA-Traj tokenizer's z_sem. A task calls
-the objective, logs every term and optimises ``total``; the objectives hold no Lightning state.
+for ae. ``PlannerObjective`` is Stage 2's: the rectified-flow loss plus, with REPA-Traj's settings (the
+repa objective), ``weight * (1 - cos)`` between the projected trajectory stream and the frozen JEPA-Traj
+tokenizer's z_sem. A task calls the objective, logs every term and optimises ``total``; the objectives hold
+no Lightning state.
 """
 
 from __future__ import annotations
@@ -127,7 +128,7 @@ class TokenizerObjective(nn.Module):
 
 
 class PlannerObjective(nn.Module):
-    """The rectified-flow loss of a planner target, plus REPA-Traj when ``repa`` has a weight > 0."""
+    """The rectified-flow loss of a planner target, plus REPA-Traj when ``repa`` (its settings) is given."""
 
     def __init__(
         self, flow: RectifiedFlow, stream: tuple[int, int], repa: dict | None = None, tokenizer: dict | None = None
@@ -140,7 +141,7 @@ class PlannerObjective(nn.Module):
         self.teacher = self.projector = None
         self.repa = REPAConfig(**repa) if repa is not None else None
         self.repa_weight = self.repa.weight if self.repa is not None else 0.0
-        if self.repa_weight > 0:
+        if self.repa is not None:
             if tokenizer is None:
                 raise ValueError("REPA-Traj needs the frozen JEPA-Traj tokenizer's config")
             self.teacher = build_tokenizer(tokenizer).requires_grad_(False).eval()

@@ -26,8 +26,8 @@ class REPAConfig:
     hidden: int = 512  # projector MLP width (2048 in REPA)
 
     def __post_init__(self) -> None:
-        if self.weight < 0:
-            raise ValueError(f"weight={self.weight}: must be >= 0")
+        if not self.weight > 0:
+            raise ValueError(f"weight={self.weight}: must be > 0 (without REPA-Traj: planner/objective=flow)")
         if self.hidden < 1:
             raise ValueError(f"hidden={self.hidden}: must be >= 1")
 

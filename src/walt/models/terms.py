@@ -62,6 +62,11 @@ class LossTerm(nn.Module):
         """Called after each optimiser step (e.g. to clamp a parameter, as CLIP clamps its logit scale)."""
 
 
+def find_term(objective, cls: type) -> LossTerm | None:
+    """The objective's first term of class ``cls`` (e.g. ``AlignmentTerm``), or ``None``."""
+    return next((t for t in objective.terms.values() if isinstance(t, cls)), None)
+
+
 def reads_tokens(term_classes) -> bool:
     """Whether any of these term classes reads the world model's tokens."""
     return any("wm_tokens" in getattr(c, "needs", ()) for c in term_classes)

@@ -153,6 +153,15 @@ def build_tokenizer(spec: dict) -> nn.Module:
     return get_class(target)(**fields)
 
 
+def tokenizer_config(spec: dict):
+    """The config a tokenizer spec (``_target_`` and fields) builds, by its class's ``config_class``."""
+    from hydra.utils import get_class
+
+    fields = dict(spec)
+    target = fields.pop("_target_", f"{TrajectoryTokenizer.__module__}.{TrajectoryTokenizer.__qualname__}")
+    return get_class(target).config_class(**fields)
+
+
 def save_tokenizer(path, tokenizer: nn.Module, extra: dict | None = None) -> None:
     """Spec, weights and normalisation (everything Stage 2 needs to encode and decode), atomically."""
     import io

@@ -59,6 +59,37 @@ class Reads:
         return NOT_KEYED | frozenset(self.unread)
 
 
+TRAINING = ("trainer", "callbacks")  # what every training stage also reads: a callback may change what it trains
+# Lightning's callbacks that only watch a fit (which epoch a stage keeps is its own rule, not the checkpoint
+# callback's); a callback class of one's own says so with ``observes_only = True``
+OBSERVERS = frozenset(
+    f"lightning.pytorch.callbacks.{name}"
+    for name in (
+        "ModelCheckpoint",
+        "LearningRateMonitor",
+        "TQDMProgressBar",
+        "RichProgressBar",
+        "ModelSummary",
+        "RichModelSummary",
+        "DeviceStatsMonitor",
+        "Timer",
+    )
+)
+
+
+def observing_callbacks(cfg: DictConfig) -> tuple[str, ...]:
+    """The configured callbacks that only watch a fit (``OBSERVERS``, or a class with ``observes_only``):
+    they are not keyed; any other callback is (early stopping, weight averaging, ... change what is trained)."""
+    from hydra.utils import get_class
+
+    out = []
+    for name, spec in (OmegaConf.select(cfg, "callbacks") or {}).items():
+        target = None if spec is None else OmegaConf.select(spec, "_target_", default=None)
+        if target is None or target in OBSERVERS or getattr(get_class(str(target)), "observes_only", False):
+            out.append(f"callbacks.{name}")
+    return tuple(out)
+
+
 def keyed(cfg: DictConfig, reads: Reads) -> dict[str, Any]:
     """``{path: value}`` of what ``reads`` names, resolved, without the leaves it skips."""
     skip = reads.skipped()

@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 from walt.experiments import EXPERIMENTS, TARGETS
 from walt.stages.data import TRAINING_SPLITS, training_data_unread, training_datamodule
 from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
-from walt.stages.keys import Reads, keyed
+from walt.stages.keys import TRAINING, Reads, keyed, observing_callbacks
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import PREDICTIONS, StageEntry, StageStore
 from walt.stages.tokenizer import tokenizer_entry
@@ -41,7 +41,8 @@ def planner_tokenizer(cfg: DictConfig) -> StageEntry | None:
 
 def planner_reads(cfg: DictConfig) -> Reads:
     """Stage 2 reads the seed, its own section, the trainer and the data, tokens included."""
-    return Reads(("seed", "planner", "trainer", "data"), training_data_unread(cfg, tokens=True))
+    unread = training_data_unread(cfg, tokens=True) + observing_callbacks(cfg)
+    return Reads(("seed", "planner", *TRAINING, "data"), unread)
 
 
 def planner_key(cfg: DictConfig) -> tuple[dict, dict]:

@@ -14,6 +14,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from walt import schema
+from walt.models.terms import reads_tokens
 from walt.utils.config import ConfigError  # re-exported: where the checks raise it
 
 NO_TOKENS = (
@@ -124,7 +125,7 @@ def _relation_problems(cfg: DictConfig, v: dict) -> list[str]:
         found.append("callbacks.lr_monitor needs a logger: with ~logger (no logger) set callbacks=none")
     found += _external_store_problems(v)
     found += _baseline_problems(v)
-    found += _frame_problems(v)
+    found += _frame_problems(cfg, v)
     found += _data_shape_problems(v)
     return found
 
@@ -153,7 +154,7 @@ def _stage_problems(cfg: DictConfig, v: dict) -> list[str]:
     found = []
     names = _stage_names(cfg, found)
     if names is not None:
-        found += _token_problems(v, names)
+        found += _token_problems(cfg, v, names)
         found += _split_problems(v, names)
         found += _task_problems(cfg, v)
         if "planner" in names:
@@ -161,9 +162,10 @@ def _stage_problems(cfg: DictConfig, v: dict) -> list[str]:
     return found
 
 
-def _terms(v: dict) -> dict[str, type]:
-    """The classes of Stage 1's loss terms, by name."""
-    return {name: schema.load_class(t["_target_"]) for name, t in (_get(v, "tokenizer", "terms") or {}).items()}
+def _terms(cfg: DictConfig) -> list[type]:
+    from walt.stages.tokenizer import term_classes
+
+    return term_classes(cfg)
 
 
 def _stage_names(cfg: DictConfig, found: list[str]) -> set[str] | None:
@@ -186,12 +188,12 @@ def _baseline_problems(v: dict) -> list[str]:
     return []
 
 
-def _frame_problems(v: dict) -> list[str]:
+def _frame_problems(cfg: DictConfig, v: dict) -> list[str]:
     """A loss term with ``frames = (history, future)`` needs exactly those frames in the train and val
     splits (JEPA-Traj's 14 poses, -1.5 ... 5 s)."""
     found = []
     history, future = _get(v, "data", "num_history_frames"), _get(v, "data", "num_future_frames")
-    for cls in dict.fromkeys(_terms(v).values()):
+    for cls in dict.fromkeys(_terms(cfg)):
         frames = getattr(cls, "frames", None)
         if frames is None:
             continue
@@ -210,11 +212,11 @@ def _frame_problems(v: dict) -> list[str]:
     return found
 
 
-def _token_problems(v: dict, names: set[str]) -> list[str]:
+def _token_problems(cfg: DictConfig, v: dict, names: set[str]) -> list[str]:
     """A planner, or a tokenizer with a term that reads the world model's tokens, needs a token store
     (on NAVSIM logs: an external one)."""
     needs = [n for n in ("tokenizer", "planner") if n in names]
-    if "tokenizer" in needs and not any("wm_tokens" in getattr(c, "needs", ()) for c in _terms(v).values()):
+    if "tokenizer" in needs and not reads_tokens(_terms(cfg)):
         needs.remove("tokenizer")
     if needs and _get(v, "data", "token_store") is None:
         return [f"stage {needs[0]} {NO_TOKENS}"]
@@ -247,14 +249,18 @@ def _split_problems(v: dict, names: set[str]) -> list[str]:
 def _task_problems(cfg: DictConfig, v: dict) -> list[str]:
     """What the training tasks say of the config they are given (``config_problems(cfg)`` of the classes
     ``tokenizer.task`` and, for a planner with a target, ``planner.task`` name: REPA-Traj's teacher, ...)."""
+    from walt.tasks import PlannerTask, TokenizerTask
+
     found = []
-    for stage in ("tokenizer", "planner"):
+    for stage, base in (("tokenizer", TokenizerTask), ("planner", PlannerTask)):
         task = _get(v, stage, "task")
         if task is None or (stage == "planner" and _get(v, "planner", "target") is None):
             continue
-        rule = getattr(schema.load_class(task), "config_problems", None)
-        said = rule(cfg) if rule is not None else None
-        found += [said] if isinstance(said, str) else list(said or ())
+        cls = schema.load_class(task)
+        if not (isinstance(cls, type) and issubclass(cls, base)):
+            found.append(f"{stage}.task={task}: not a {base.__name__} (walt.tasks)")
+            continue
+        found += cls.config_problems(cfg)
     return found
 
 

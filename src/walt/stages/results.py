@@ -39,7 +39,7 @@ def planner_flops(planner_path: StageEntry, tokenizer: dict | None = None) -> di
     import torch
 
     from walt.analysis.flops import head_flops
-    from walt.models.tokenizer import TokenizerConfig
+    from walt.models.tokenizer import tokenizer_config
 
     ckpt = planner_path.checkpoint
     if not ckpt.is_file():
@@ -48,7 +48,7 @@ def planner_flops(planner_path: StageEntry, tokenizer: dict | None = None) -> di
     model = dict(hp["model"])
     grid = model.get("cond_grid")
     tokens = int(grid[0] * grid[1]) if grid else int(model.get("cond_tokens", 1))
-    tok = TokenizerConfig(**{k: v for k, v in (hp.get("tokenizer") or tokenizer or {}).items() if k != "_target_"})
+    tok = tokenizer_config(hp.get("tokenizer") or tokenizer or {})
     f = head_flops(model, tokens, int(model["cond_channels"]), tuple(grid) if grid else None, tok)
     steps = int((hp.get("flow") or {}).get("steps", 10))
     raw_plan, latent_plan = f.rollout(steps)

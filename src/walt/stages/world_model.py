@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
-from walt.stages.keys import Reads, keyed
+from walt.stages.keys import TRAINING, Reads, keyed, observing_callbacks
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
 from walt.stages.world import world_entry
@@ -27,11 +27,13 @@ def bev_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     return StageStore(store_root).entry("bev", bev_key(world.hash, Grid(**plain(cfg.world_model.grid))))
 
 
-WORLD_MODEL_READS = Reads(("world_model", "trainer"))  # its own section (world_model.seed included) and the trainer
+def world_model_reads(cfg: DictConfig) -> Reads:
+    """Its own section (``world_model.seed`` included), the trainer and the callbacks that change training."""
+    return Reads(("world_model", *TRAINING), observing_callbacks(cfg))
 
 
 def world_model_entry(store_root: str, cfg: DictConfig) -> StageEntry:
-    key = keyed(cfg, WORLD_MODEL_READS)
+    key = keyed(cfg, world_model_reads(cfg))
     return StageStore(store_root).entry("world_model", key, {"bev": bev_entry(store_root, cfg).hash})
 
 
@@ -135,7 +137,7 @@ def _best_score(ckpt) -> float:
     applies=lambda cfg: (
         OmegaConf.select(cfg, "world_model.kind") == "embedded" and OmegaConf.select(cfg, "world.kind") == "embedded"
     ),
-    reads=lambda cfg: WORLD_MODEL_READS,
+    reads=world_model_reads,
 )
 def run_world_model(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     if cfg.world_model.kind != "embedded":

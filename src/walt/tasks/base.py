@@ -18,7 +18,10 @@ def load_task(path, **kwargs) -> L.LightningModule:
 
     target = torch.load(path, map_location="cpu", weights_only=False, mmap=True).get(TASK_CLASS)
     if target is None:
-        raise ValueError(f"{path}: no {TASK_CLASS} in this checkpoint (not written by a walt training stage)")
+        raise ValueError(
+            f"{path}: this checkpoint names no task class ({TASK_CLASS}): it was written by an earlier walt, whose "
+            "stage keys differ from this one's; the same command retrains it into a new entry"
+        )
     return get_class(target).load_from_checkpoint(path, **kwargs)
 
 

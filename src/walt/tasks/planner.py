@@ -70,9 +70,15 @@ class PlannerTask(TrainingTask):
         """What this task needs of the composed config (checked at start-up, ``walt.stages.preflight``)."""
         from omegaconf import OmegaConf
 
+        found = []
         if OmegaConf.select(cfg, "planner.target") == "latent" and OmegaConf.select(cfg, "tokenizer.objective") is None:
-            return ["planner.target=latent needs a Stage 1 tokenizer: choose an experiment with one (ae, jepa, walt)"]
-        return []
+            found.append("planner.target=latent needs a Stage 1 tokenizer: an experiment with one (ae, jepa, walt)")
+        if (OmegaConf.select(cfg, "planner.repa", default=None) is not None) != cls.uses_repa:
+            found.append(
+                f"planner.task={cls.__name__} {'needs' if cls.uses_repa else 'takes no'} planner.repa: choose "
+                "REPA-Traj with planner/objective=repa (experiment=repa), which sets both"
+            )
+        return found
 
     # ------------------------------------------------------------------ Stage 1
 

@@ -12,6 +12,7 @@ import torch
 from hydra.utils import instantiate
 
 from walt.models.jepa import JEPATrajTerm
+from walt.models.kinematics import kinematic_errors
 from walt.models.objectives import TokenizerObjective
 from walt.models.terms import LossTerm, TermContext
 from walt.tasks.base import TrainingTask
@@ -61,6 +62,18 @@ class TokenizerTask(TrainingTask):
             raise ValueError(f"{type(self).__name__} trains an objective with a {self.required_term.__name__}")
         self.objective = TokenizerObjective(self.tokenizer.cfg.p_sem, int(seed), built, **reconstruction)
 
+    @classmethod
+    def config_problems(cls, cfg) -> list[str]:
+        """What this task needs of the composed config (checked at start-up, ``walt.stages.preflight``)."""
+        from walt.stages.tokenizer import term_classes
+
+        if cls.required_term is not None and not any(issubclass(c, cls.required_term) for c in term_classes(cfg)):
+            return [
+                f"tokenizer.task={cls.__name__} trains an objective with a {cls.required_term.__name__} term: choose "
+                "the objective that has one (tokenizer/objective=jepa), which sets both"
+            ]
+        return []
+
     def setup(self, stage: str) -> None:
         if stage == "fit":
             self.fit_statistics()
@@ -87,7 +100,9 @@ class TokenizerTask(TrainingTask):
     def validation_step(self, batch, batch_idx):
         terms, out = self.objective.validate(self.tokenizer, batch)
         n = len(batch["trajectory"])
-        errors = trajectory_errors(self.tokenizer.denormalize(out["recon_n"]), batch["trajectory"])
+        recon = self.tokenizer.denormalize(out["recon_n"])
+        errors = trajectory_errors(recon, batch["trajectory"])
+        errors |= {f"kin_{k}": v for k, v in kinematic_errors(recon, batch["trajectory"]).items()}  # EC's signals
         for name, value in {**terms.losses, **errors}.items():
             self.log(f"val/{name}", value, sync_dist=True, prog_bar=name == "ade", batch_size=n)
         for name, value in terms.stats.items():

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Stage 1's convergence on the embedded default (experiments/results/stage1_convergence.md): the paper's
+# constant 1e-4 against schedules that converge within the same 30 epochs, for ae and walt, 3 seeds
+# each, in resumable pieces (every tokenizer lands in the stage store; a rerun continues where it
+# stopped). Each step is one sweep in a folder of its own under <logs>/stage1_convergence/.
+#
+#   bash experiments/grid/stage1_convergence.sh        # WALT_HOME selects the store (default ./walt-outputs)
+#   STEPS="peak" bash ...                              # only some steps (peak settings)
+#   PEAK=1e-3 STEPS=settings bash ...                  # the settings at a peak chosen by the criterion
+#
+# The criterion, the same for every tokenizer and fixed before any planner trains
+# (experiments/diagnostics/stage1_convergence.py): a setting converges when the band of its last 5
+# epochs' val ADE lies within 1.2x of their median; among those, the lowest median val ADE wins.
+set -euo pipefail
+export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}  # jobs that share cores: no OpenMP spin-waiting
+train=${WALT_TRAIN:-walt-train}
+seeds=${SEEDS:-0,1,2}
+steps=${STEPS:-peak settings}
+peaks=${PEAKS:-3e-4,1e-3,3e-3}
+warmup=${WARMUP:-200}      # linear warm-up steps of the cosine schedule (ours: about 7% of the 2,790 steps)
+ema=${EMA:-0.999}          # the EMA's decay per step (ours; Lightning's default)
+logs=${WALT_HOME:-walt-outputs}/logs/stage1_convergence
+quiet="world.progress=false world_model.progress=false data.progress=false trainer.enable_progress_bar=false"
+sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" stage=tokenizer experiment=ae,walt $quiet "$@"; }
+has() { [[ " $steps " == *" $1 "* ]]; }
+cosine="tokenizer.optim.schedule=cosine tokenizer.optim.warmup_steps=$warmup tokenizer.optim.floor=0.0"
+
+# 1. The peak of a warm-up + cosine schedule, by a small sweep at seed 0.
+has peak && sweep peak seed=0 $cosine tokenizer.optim.lr=$peaks
+
+# 2. Every setting at 3 seeds: the paper's constant, the constant with an EMA of the weights, the
+#    schedule at the chosen peak, and both (PEAK: the peak step 1's criterion chose).
+if has settings; then
+  peak=${PEAK:?set PEAK to the peak the criterion chose from step 1 (stage1_convergence.py)}
+  sweep paper seed=$seeds tokenizer/optim=paper
+  sweep paper_ema seed=$seeds tokenizer/optim=paper tokenizer.ema_decay=$ema
+  sweep cosine seed=$seeds $cosine tokenizer.optim.lr=$peak
+  sweep cosine_ema seed=$seeds $cosine tokenizer.optim.lr=$peak tokenizer.ema_decay=$ema
+fi
