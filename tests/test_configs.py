@@ -242,7 +242,7 @@ BAD = [
     ("walt", "tokenizer.terms.align.max_scale=0.5", "must be >= 1"),
     ("walt", "tokenizer.terms.align.hidden=0", "must be >= 1"),
     ("walt", "tokenizer.terms.align.scale_reach=2", "in (0, 1]"),
-    ("repa", "planner.repa.weight=-0.1", "must be >= 0"),
+    ("repa", "planner.repa.weight=0", "must be > 0"),
     ("jepa", "tokenizer.terms.jepa.slices=0", "must be >= 1"),
     ("jepa", "tokenizer.terms.jepa.knots=16", "Simpson's rule needs an odd number"),
     ("jepa", "tokenizer.terms.jepa.t_max=0", "must be > 0"),

@@ -187,7 +187,7 @@ def test_not_keyed_settings_leave_the_trained_weights_identical(tiny_root):
     changed (progress bars, loader settings, checkpoint interval, logging interval): the same weights.
     ``compile`` is not changed: compiled steps differ from eager ones in float rounding only."""
     root = tiny_root
-    walt_train(root, "experiment=ae", "seed=11")
+    walt_train(root, "experiment=ae", "seed=11", "planner.target=null")  # no Stage 2: Stage 1 is compared
     (entry,) = _tokenizer_entries(root, "ae", seed=11)
     before = torch.load(entry / "tokenizer.pt", weights_only=True)["state_dict"]
     moved = entry.with_name(entry.name + ".kept")
@@ -196,6 +196,7 @@ def test_not_keyed_settings_leave_the_trained_weights_identical(tiny_root):
         root,
         "experiment=ae",
         "seed=11",
+        "planner.target=null",
         "checkpoint_every_n_steps=1",
         "trainer.log_every_n_steps=3",
         "data.index_workers=1",

@@ -41,7 +41,7 @@ def world(tmp_path_factory):
     from walt._conf import config_dir
 
     shipped = OmegaConf.to_container(OmegaConf.load(Path(config_dir()) / "world" / "embedded.yaml"))
-    shipped.pop("kind")
+    shipped.pop("kind"), shipped.pop("defaults")  # the file's own scale presets: not world options
     cfg = WorldConfig.from_dict({**shipped, "logs": {"train": 60, "val": 8, "test": 8}, "progress": False})
     root = tmp_path_factory.mktemp("world")
     result = generate(cfg, root)

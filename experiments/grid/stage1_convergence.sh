@@ -7,6 +7,7 @@
 #   bash experiments/grid/stage1_convergence.sh        # WALT_HOME selects the store (default ./walt-outputs)
 #   STEPS="peak" bash ...                              # only some steps (peak settings)
 #   PEAK=1e-3 STEPS=settings bash ...                  # the settings at a peak chosen by the criterion
+#   EXTRA="scale=tiny" bash ...                        # more overrides for every sweep
 #
 # The criterion, the same for every tokenizer and fixed before any planner trains
 # (experiments/diagnostics/stage1_convergence.py): a setting converges when the band of its last 5
@@ -21,7 +22,7 @@ warmup=${WARMUP:-200}      # linear warm-up steps of the cosine schedule (ours: 
 ema=${EMA:-0.999}          # the EMA's decay per step (ours; Lightning's default)
 logs=${WALT_HOME:-walt-outputs}/logs/stage1_convergence
 quiet="world.progress=false world_model.progress=false data.progress=false trainer.enable_progress_bar=false"
-sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" stage=tokenizer experiment=ae,walt $quiet "$@"; }
+sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" stage=tokenizer experiment=ae,walt $quiet ${EXTRA:-} "$@"; }
 has() { [[ " $steps " == *" $1 "* ]]; }
 cosine="tokenizer.optim.schedule=cosine tokenizer.optim.warmup_steps=$warmup tokenizer.optim.floor=0.0"
 
