@@ -148,6 +148,10 @@ CLOSED = [  # (overrides, what the one line says): a key no schema declares is r
     (["experiment=ae", "tokenizer.lamda_align=0.1"], "tokenizer.lamda_align is not a setting (did you mean"),
     (["experiment=ae", "+tokenizer.lamda_align=0.1"], "tokenizer.lamda_align: not a setting of tokenizer"),
     (["experiment=walt", "tokenizer.train.epocs=3"], "did you mean tokenizer.train.epochs?"),
+    (
+        ["experiment=ae", "planner.repa.weight=0.3"],
+        "planner.repa.weight is not a setting (exists with planner/objective=repa)",
+    ),
     (["experiment=walt", "+trainer.fast_dev_run=true", "seed=6", "stage=tokenizer"], "trainer.fast_dev_run"),
     (["experiment=walt", "+trainer.max_epochs=1"], "trainer.max_epochs: refused: it changes what a stage trains"),
     (["experiment=walt", "+trainer.limit_train_batches=2"], "trainer.limit_train_batches: refused"),

@@ -43,6 +43,7 @@ from walt.experiments import PLAN_NOISE, TARGETS
 from walt.models.objectives import REC_LOSSES
 from walt.models.optim import OptimConfig
 from walt.models.repa import REPAConfig
+from walt.utils.choices import choice_hint
 from walt.utils.fields import class_path, count, matching, nonneg, positive
 
 __all__ = ["class_path", "count", "matching", "nonneg", "positive", "problems", "plugin_problems", "value_problems"]
@@ -143,6 +144,7 @@ def unknown_problems(prefix: str, keys, valid, refused: Mapping[str, str] | None
             continue
         near = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
         hint = f"did you mean {_join(prefix, near[0])}?" if near else f"its settings: {', '.join(sorted(valid))}"
+        hint = choice_hint(full) or hint
         out.append(f"{full}: not a setting of {prefix or 'the config'} ({hint})")
     return out
 

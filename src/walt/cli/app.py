@@ -114,8 +114,10 @@ def unknown_key(err: BaseException) -> str | None:
 
 
 def unknown_key_message(key: str, config_name: str) -> str:
+    from walt.utils.choices import choice_hint
+
     nearest = nearest_key(key, config_name)
-    hint = f" (did you mean {nearest}?)" if nearest else ""
+    hint = f" ({choice_hint(key)})" if choice_hint(key) else f" (did you mean {nearest}?)" if nearest else ""
     return f"{key} is not a setting{hint}; a key the config does not declare is refused, also with Hydra's '+'"
 
 
