@@ -11,8 +11,8 @@ hydra:
     app_name: walt-cache
     header: |
       walt-cache: encode every scene of every split with the frozen world model into the token store
-      (embedded: building the world, the BEV rasters and the world model first if they are not in the
-      store; your own: any importable callable, on your NAVSIM logs).
+      (embedded: the world model's, which walt-synth and walt-train stage=world_model build first; your own:
+      any importable callable, on your NAVSIM logs).
 
       Usage: walt-cache [scale=tiny|default|paper] [tokens.<key>=value ...]
              walt-cache data=navsim world_model=external world_model.name=NAME world_model.store=DIR
