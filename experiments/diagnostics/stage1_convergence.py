@@ -81,6 +81,12 @@ def overrides(job: Path) -> dict[str, str]:
     return dict(part.split("=", 1) for part in job.name.split(",") if "=" in part)
 
 
+def planned_epochs(job: Path) -> int:
+    from omegaconf import OmegaConf
+
+    return int(OmegaConf.load(job / ".hydra" / "config.yaml").tokenizer.train.epochs)
+
+
 def read_runs(items: list[str], split_by: str | None) -> list[Run]:
     runs = []
     for item in items:
@@ -88,6 +94,9 @@ def read_runs(items: list[str], split_by: str | None) -> list[Run]:
         for job in sorted(p for p in Path(sweep).iterdir() if p.is_dir() and (p / "tb").is_dir()):
             o = overrides(job)
             objective, curves = read_curves(job)
+            if len(curves["val/ade"]) < planned_epochs(job):  # still training (or stopped): not a result yet
+                print(f"skipped {job.name}: {len(curves['val/ade'])} of {planned_epochs(job)} epochs", file=sys.stderr)
+                continue
             name = f"{setting} {split_by.rsplit('.', 1)[-1]}={o[split_by]}" if split_by else setting
             runs.append(Run(name, objective, int(o.get("seed", 0)), curves))
     if not runs:
