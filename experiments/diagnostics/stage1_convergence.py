@@ -78,7 +78,8 @@ def read_curves(job: Path) -> tuple[str, dict[str, list[tuple[int, float]]]]:
 
 
 def overrides(job: Path) -> dict[str, str]:
-    return dict(part.split("=", 1) for part in job.name.split(",") if "=" in part)
+    """The overrides a sweep job's folder is named by (its path below the sweep folder)."""
+    return dict(part.split("=", 1) for part in job.as_posix().split(",") if "=" in part)
 
 
 def planned_epochs(job: Path) -> int:
@@ -91,8 +92,12 @@ def read_runs(items: list[str], split_by: str | None) -> list[Run]:
     runs = []
     for item in items:
         setting, _, sweep = item.partition("=")
-        for job in sorted(p for p in Path(sweep).iterdir() if p.is_dir() and (p / "tb").is_dir()):
-            o = overrides(job)
+        # a job's folder is named by its overrides, and a group override (tokenizer/optim=paper) nests it
+        jobs = sorted(
+            {c.parent.parent for c in Path(sweep).rglob(".hydra/config.yaml") if (c.parent.parent / "tb").is_dir()}
+        )
+        for job in jobs:
+            o = overrides(job.relative_to(sweep))
             objective, curves = read_curves(job)
             if len(curves["val/ade"]) < planned_epochs(job):  # still training (or stopped): not a result yet
                 print(f"skipped {job.name}: {len(curves['val/ade'])} of {planned_epochs(job)} epochs", file=sys.stderr)
