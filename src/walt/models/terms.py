@@ -16,6 +16,7 @@ and ``validate`` (no masking, no random draws; ``None``: nothing to log on val).
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass, field
 
 import torch
@@ -42,7 +43,7 @@ class TermResult:
     stats: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
-class LossTerm(nn.Module):
+class LossTerm(nn.Module, abc.ABC):
     """The base of a Stage 1 loss term (see the module docstring)."""
 
     config_class: type | None = None
@@ -52,8 +53,9 @@ class LossTerm(nn.Module):
     def setup(self, train) -> None:
         """Called once with the train split's ``SceneDataset`` before fitting (statistics from train only)."""
 
-    def forward(self, tokenizer, batch: dict, out: dict, epoch: int, step: int) -> TermResult:  # pragma: no cover
-        raise NotImplementedError
+    @abc.abstractmethod
+    def forward(self, tokenizer, batch: dict, out: dict, epoch: int, step: int) -> TermResult:
+        """The term's losses on a training batch (``out``: the tokenizer's output on it)."""
 
     def validate(self, tokenizer, batch: dict, out: dict) -> TermResult | None:
         return None
