@@ -7,6 +7,7 @@
 #   bash experiments/grid/stage1_convergence.sh        # WALT_HOME selects the store (default ./walt-outputs)
 #   STEPS="peak" bash ...                              # only some steps (peak settings)
 #   PEAK=1e-3 STEPS=settings bash ...                  # the settings at a peak chosen by the criterion
+#   SETTINGS="cosine cosine_ema" PEAK=1e-3 STEPS=settings bash ...   # only some of step 2's settings
 #   EXTRA="scale=tiny" bash ...                        # more overrides for every sweep
 #
 # The criterion, the same for every tokenizer and fixed before any planner trains
@@ -20,10 +21,12 @@ steps=${STEPS:-peak settings}
 peaks=${PEAKS:-3e-4,1e-3,3e-3}
 warmup=${WARMUP:-200}      # linear warm-up steps of the cosine schedule (ours: about 7% of the 2,790 steps)
 ema=${EMA:-0.999}          # the EMA's decay per step (ours; Lightning's default)
+settings=${SETTINGS:-paper paper_ema cosine cosine_ema}
 logs=${WALT_HOME:-walt-outputs}/logs/stage1_convergence
 quiet="world.progress=false world_model.progress=false data.progress=false trainer.enable_progress_bar=false"
 sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" stage=tokenizer experiment=ae,walt $quiet ${EXTRA:-} "$@"; }
 has() { [[ " $steps " == *" $1 "* ]]; }
+runs() { [[ " $settings " == *" $1 "* ]]; }
 cosine="tokenizer.optim.schedule=cosine tokenizer.optim.warmup_steps=$warmup tokenizer.optim.floor=0.0"
 
 # 1. The peak of a warm-up + cosine schedule, by a small sweep at seed 0.
@@ -33,8 +36,8 @@ has peak && sweep peak seed=0 $cosine tokenizer.optim.lr=$peaks
 #    schedule at the chosen peak, and both (PEAK: the peak step 1's criterion chose).
 if has settings; then
   peak=${PEAK:?set PEAK to the peak the criterion chose from step 1 (stage1_convergence.py)}
-  sweep paper seed=$seeds tokenizer/optim=paper
-  sweep paper_ema seed=$seeds tokenizer/optim=paper tokenizer.ema_decay=$ema
-  sweep cosine seed=$seeds $cosine tokenizer.optim.lr=$peak
-  sweep cosine_ema seed=$seeds $cosine tokenizer.optim.lr=$peak tokenizer.ema_decay=$ema
+  if runs paper; then sweep paper seed=$seeds tokenizer/optim=paper; fi
+  if runs paper_ema; then sweep paper_ema seed=$seeds tokenizer/optim=paper tokenizer.ema_decay=$ema; fi
+  if runs cosine; then sweep cosine seed=$seeds $cosine tokenizer.optim.lr=$peak; fi
+  if runs cosine_ema; then sweep cosine_ema seed=$seeds $cosine tokenizer.optim.lr=$peak tokenizer.ema_decay=$ema; fi
 fi
