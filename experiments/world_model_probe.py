@@ -21,20 +21,22 @@ from hydra.utils import instantiate
 
 from walt._conf import config_dir
 from walt.stages.tokens import tokens_entry
-from walt.stages.world_model import bev_entry, world_model_entry
+from walt.stages.world_model import bev_entry, model_config, privileged, world_model_entry
 from walt.utils.machine import describe
 from walt.world_model.bev_cache import BevArrays
 from walt.world_model.model import BevEncoder, WorldModelConfig
 from walt.world_model.probe import probe_data, train_probe
 
 
-def _random_tokens(cfg_model: dict, bev: BevArrays, seed: int, batch: int = 256) -> np.ndarray:
+def _random_tokens(cfg, bev: BevArrays, seed: int, batch: int = 256) -> np.ndarray:
+    """The tokens of the configured encoder at its random initialisation (the same inputs)."""
     torch.manual_seed(seed)
-    encoder = BevEncoder(WorldModelConfig(**cfg_model)).eval()
-    out = []
+    fields = {k: v for k, v in model_config(cfg).items() if k != "_target_"}
+    encoder = BevEncoder(WorldModelConfig(**fields)).eval()
+    layers, out = privileged(cfg), []
     with torch.inference_mode():
         for lo in range(0, len(bev), batch):
-            out.append(encoder(torch.from_numpy(BevArrays.unpack(bev.history[lo : lo + batch]))).numpy())
+            out.append(encoder(torch.from_numpy(bev.inputs(slice(lo, lo + batch), layers))).numpy())
     return np.concatenate(out).astype(np.float16)
 
 
@@ -57,7 +59,7 @@ def main() -> None:
         ds = dm.datasets[split]
         arrays = ds.index.arrays
         trained = dm.token_source.read(dm.token_source.rows(ds.index.tokens))
-        random = _random_tokens(dict(cfg.world_model.model), BevArrays(bev_dir, split, ds.index.tokens), seed=123)
+        random = _random_tokens(cfg, BevArrays(bev_dir, split, ds.index.tokens), seed=123)
         data[split] = {
             "ego status + command": probe_data(arrays, None),
             "+ frozen world-model tokens": probe_data(arrays, trained),

@@ -138,3 +138,78 @@ def test_encoder_token_grid_follows_the_raster():
     assert torch.equal(flat[0, 5 * 8 + 1], fmap[0, :, 5, 1]) and torch.equal(flat[0, 8 * 2 + 7], fmap[0, :, 2, 7])
     with pytest.raises(ValueError, match="power of two"):
         WorldModelConfig(raster=60)
+
+
+# ---------------------------------------------------------------------------------------------- privileged
+
+
+def test_privileged_channels_are_the_other_vehicles_and_the_lights_frame_by_frame():
+    from walt.world_model.bev import DYNAMIC, FUTURE, input_channels, privileged_channels
+
+    # the future raster is frame-major over (vehicles, ego, red_lights): channel = 3 * frame + layer
+    assert DYNAMIC == ("vehicles", "ego", "red_lights") and FUTURE == 4
+    assert privileged_channels(["vehicles", "red_lights"]) == [0, 2, 3, 5, 6, 8, 9, 11]
+    assert privileged_channels(["red_lights"]) == [2, 5, 8, 11]
+    assert input_channels() == len(CHANNELS) == 15 and input_channels(["vehicles", "red_lights"]) == 23
+    with pytest.raises(ValueError, match="the ego's future is what the planner predicts"):
+        privileged_channels(["ego"])
+
+
+def test_a_privileged_world_model_sees_the_future_of_the_others_not_the_egos(pipeline):
+    """world_model=privileged: its own BEV entry (with the test split's future), an encoder of 23 input
+    channels whose extra ones are exactly the rasteriser's future vehicles and red lights, tokens of
+    every split; the default world model's BEV entry and key are untouched."""
+    from hydra import compose, initialize_config_dir
+
+    from walt._conf import config_dir
+    from walt.stages.tokens import tokens_entry
+    from walt.stages.world_model import bev_entry, world_model_entry
+    from walt.world_model.bev import DYNAMIC, FUTURE
+
+    from helpers import walt_train
+
+    root, record = pipeline
+    walt_train(root, "world_model=privileged")
+    store = str(root / "walt-outputs" / "store")
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        base = compose("train", overrides=["scale=tiny", f"paths.store={store}"])
+        cfg = compose("train", overrides=["scale=tiny", "world_model=privileged", f"paths.store={store}"])
+    default_bev, bev = bev_entry(store, base), bev_entry(store, cfg)
+    assert "future" not in default_bev.config and bev.config["future"] == ["test", "train", "val"]
+    assert not (default_bev.path / "test_future.npy").exists() and (bev.path / "test_future.npy").is_file()
+    assert default_bev.is_complete()  # the pipeline's, which the privileged one did not replace
+
+    encoder = load_encoder(world_model_entry(store, cfg).export)
+    assert encoder.cfg.in_channels == 23
+    arrays = BevArrays(bev.path, "test")
+    world = Path(record["stages"]["world"]["path"])
+    log = sorted((world / "navsim_logs" / "test").glob("*.pkl"))[0]
+    frames, raster = read_log(log), Rasterizer(MapLayers.load(world / "maps" / f"{log.stem}.json"))
+    row = arrays.tokens.index(frames[3]["token"])  # a scene whose current frame is frame 3 of the log
+    got = arrays.inputs([row], ("vehicles", "red_lights"))[0]
+    future = raster.future(frames, 3).reshape(FUTURE, len(DYNAMIC), 64, 64)
+    np.testing.assert_array_equal(got[:15], raster.history(frames, 3))
+    np.testing.assert_array_equal(got[15:].reshape(FUTURE, 2, 64, 64), future[:, [0, 2]])
+    assert future[:, 1].any()  # the ego's future is drawn in the raster, and not given to the encoder
+
+    tokens = tokens_entry(store, cfg)
+    assert tokens.is_complete() and tokens.hash != tokens_entry(store, base).hash
+    manifest = json.loads((tokens.path / "manifest.json").read_text())
+    assert set(manifest["splits"]) == {"train", "val", "test"}
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("world_model.privileged=[ego]", "expected one of vehicles, red_lights"),
+        ("world_model.privileged=[vehicles,vehicles]", "each layer once"),
+    ],
+)
+def test_a_privileged_world_model_never_sees_the_egos_future(tmp_path, override, message):
+    from test_configs import _compose
+    from walt.stages.preflight import ConfigError, check
+
+    with pytest.raises(ConfigError) as err:
+        check(_compose(tmp_path, ["scale=tiny", "experiment=walt", "world_model=privileged", override]))
+    text = str(err.value)
+    assert "\n" not in text and "privileged" in text and message in text, text

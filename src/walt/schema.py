@@ -105,6 +105,13 @@ class EmbeddedWorldModel:
     workers: int = nonneg(2)
     num_workers: int = nonneg(0)
     progress: bool = True
+    # ours, a control (conf/world_model/privileged.yaml): the dynamic layers whose ground-truth future
+    # the encoder also sees (walt.world_model.bev.PRIVILEGED; never the ego's); absent: none
+    privileged: list[Literal["vehicles", "red_lights"]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if len(set(self.privileged)) != len(self.privileged):
+            raise ValueError(f"privileged={list(self.privileged)}: each layer once")
 
 
 @dataclass(frozen=True, kw_only=True)

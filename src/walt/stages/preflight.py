@@ -79,7 +79,7 @@ def _app(cfg: DictConfig) -> str | None:
 def _filled(values: dict) -> dict[str, schema.Filled]:
     """The values a stage gives the networks from the data, as ones that pass (the token grid has its own
     check, :func:`condition_grid`)."""
-    from walt.world_model.bev import CHANNELS, DYNAMIC, FUTURE
+    from walt.world_model.bev import DYNAMIC, FUTURE, PRIVILEGED, input_channels
 
     pool = _get(values, "planner", "model", "cond_pool")
     pair = isinstance(pool, list | tuple) and len(pool) == 2 and all(_is_count(v) for v in pool)
@@ -90,7 +90,9 @@ def _filled(values: dict) -> dict[str, schema.Filled]:
     }
     if _get(values, "world_model", "kind") == "embedded":
         size = _get(values, "world_model", "grid", "size")
-        given = {"in_channels": len(CHANNELS), "out_channels": len(DYNAMIC) * FUTURE}
+        layers = _get(values, "world_model", "privileged") or []
+        layers = [x for x in dict.fromkeys(layers) if x in PRIVILEGED] if isinstance(layers, list | tuple) else []
+        given = {"in_channels": input_channels(layers), "out_channels": len(DYNAMIC) * FUTURE}
         filled["world_model.model"] = schema.Filled(
             given | ({"raster": size} if _is_count(size) else {}), note="with world_model.grid.size"
         )

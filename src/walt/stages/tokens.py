@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import StageEntry, StageStore, hold_lock, secondary_rank
-from walt.stages.world_model import ensure_bev, world_model_entry
+from walt.stages.world_model import ensure_bev, privileged, world_model_entry
 from walt.utils.config import ConfigError, plain
 
 log = logging.getLogger(__name__)
@@ -126,6 +126,7 @@ def encode_splits(
     )
     arrays = {split: BevArrays(bev_dir, split) for split in SPLITS if (bev_dir / f"{split}_history.npy").is_file()}
     total = sum(len(a) for a in arrays.values())
+    layers = privileged(cfg)
     bar = tqdm(
         total=total,
         initial=writer.rows_done,
@@ -140,7 +141,7 @@ def encode_splits(
             start = max(writer.rows_done - offset, 0)
             for lo in range(start, len(a), int(t.batch_size)):
                 hi = min(lo + int(t.batch_size), len(a))
-                bev = torch.from_numpy(BevArrays.unpack(a.history[lo:hi]))
+                bev = torch.from_numpy(a.inputs(slice(lo, hi), layers))
                 writer.append(a.tokens[lo:hi], encoder(bev).float().numpy())
                 bar.update(hi - lo)
             offset += len(a)

@@ -19,12 +19,19 @@ from walt.utils.config import plain
 log = logging.getLogger(__name__)
 
 
+def privileged(cfg: DictConfig) -> tuple[str, ...]:
+    """The dynamic layers whose future the world model's encoder sees (``world_model=privileged``,
+    ours, a control); () for every other world model."""
+    return tuple(OmegaConf.select(cfg, "world_model.privileged", default=None) or ())
+
+
 def bev_entry(store_root: str, cfg: DictConfig) -> StageEntry:
     from walt.world_model.bev import Grid
-    from walt.world_model.bev_cache import bev_key
+    from walt.world_model.bev_cache import bev_key, future_splits
 
     world = world_entry(store_root, cfg.world)
-    return StageStore(store_root).entry("bev", bev_key(world.hash, Grid(**plain(cfg.world_model.grid))))
+    grid = Grid(**plain(cfg.world_model.grid))
+    return StageStore(store_root).entry("bev", bev_key(world.hash, grid, future_splits(privileged(cfg))))
 
 
 def world_model_reads(cfg: DictConfig) -> Reads:
@@ -38,9 +45,10 @@ def world_model_entry(store_root: str, cfg: DictConfig) -> StageEntry:
 
 
 def ensure_bev(cfg: DictConfig, ctx: StageContext) -> Path:
-    """Render (once) the BEV rasters of every split of the embedded world; future targets for train/val."""
+    """Render (once) the BEV rasters of every split of the embedded world; the future for train/val
+    (the targets) and, for a privileged world model, for every split (its encoder's input)."""
     from walt.world_model.bev import Grid
-    from walt.world_model.bev_cache import render_split
+    from walt.world_model.bev_cache import future_splits, render_split
 
     world = world_entry(cfg.paths.store, cfg.world)
     if not world.is_complete():
@@ -57,7 +65,7 @@ def ensure_bev(cfg: DictConfig, ctx: StageContext) -> Path:
                     work,
                     name,
                     Grid(**plain(cfg.world_model.grid)),
-                    future=name in ("train", "val"),
+                    future=name in future_splits(privileged(cfg)),
                     workers=int(cfg.world_model.workers),
                     progress=bool(cfg.world_model.progress),
                 )
@@ -67,13 +75,13 @@ def ensure_bev(cfg: DictConfig, ctx: StageContext) -> Path:
 
 
 def model_config(cfg: DictConfig) -> dict:
-    """``world_model.model`` with what the rasteriser and the grid determine: input and output
-    channels and the raster size."""
-    from walt.world_model.bev import CHANNELS, DYNAMIC, FUTURE
+    """``world_model.model`` with what the rasteriser, the privileged layers and the grid determine:
+    input and output channels and the raster size."""
+    from walt.world_model.bev import DYNAMIC, FUTURE, input_channels
 
     wm = cfg.world_model
     return plain(wm.model) | {
-        "in_channels": len(CHANNELS),
+        "in_channels": input_channels(privileged(cfg)),
         "out_channels": len(DYNAMIC) * FUTURE,
         "raster": int(wm.grid.size),
     }
@@ -90,7 +98,12 @@ def _train(cfg: DictConfig, bev_dir: Path, work: Path) -> None:
     def make_task():
         train = BevArrays(bev_dir, "train")
         data = BevDataModule(
-            train, BevArrays(bev_dir, "val"), int(wm.train.batch_size), int(wm.seed), int(wm.num_workers)
+            train,
+            BevArrays(bev_dir, "val"),
+            int(wm.train.batch_size),
+            int(wm.seed),
+            int(wm.num_workers),
+            privileged=privileged(cfg),
         )
         return data, WorldModelPretraining(
             model=model_config(cfg), pos_weight=float(wm.pos_weight), optim=plain(wm.optim)

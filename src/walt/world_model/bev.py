@@ -5,11 +5,15 @@ static map layers (drivable area = ROADBLOCK ∪ INTERSECTION, lane lines, the s
 signalised connectors), then for each of the 4 history frames (t = -1.5 ... 0 s) the other
 vehicles, the ego footprint and the stop zones whose light is red. Future rasters (``FUTURE``)
 hold the same three dynamic layers at t = +0.5 ... +2.0 s. No route and no command are drawn.
+A privileged world model (ours, a control: ``conf/world_model/privileged.yaml``) is also given
+the future of some dynamic layers (``PRIVILEGED``: the other vehicles and the red lights, never
+the ego's), i.e. what a perfect world model would predict (:func:`input_channels`).
 Polygons are filled with Pillow, so a raster costs a millisecond or two.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +29,26 @@ HISTORY = 4
 FUTURE = 4
 CHANNELS = STATIC + tuple(f"{d}_t{k - HISTORY + 1}" for k in range(HISTORY) for d in DYNAMIC)
 STOP_ZONE = 3.0  # metres of a connector drawn as its stop zone
+PRIVILEGED = ("vehicles", "red_lights")  # the layers whose future a privileged world model may see
+
+
+def privileged_channels(layers: Sequence[str]) -> list[int]:
+    """The channels of a future raster (``FUTURE`` frames of ``DYNAMIC``, frame-major) holding
+    ``layers``, frame by frame: what a privileged world model gets after its history channels."""
+    if bad := [name for name in layers if name not in PRIVILEGED]:
+        raise ValueError(
+            f"privileged layers {bad}: a world model may see the future of {list(PRIVILEGED)} only "
+            "(the ego's future is what the planner predicts)"
+        )
+    if len(set(layers)) != len(layers):
+        raise ValueError(f"privileged layers {list(layers)}: each layer once")
+    return [k * len(DYNAMIC) + DYNAMIC.index(name) for k in range(FUTURE) for name in DYNAMIC if name in layers]
+
+
+def input_channels(privileged: Sequence[str] = ()) -> int:
+    """The encoder's input channels: the history raster's and, for a privileged world model, its
+    future layers'."""
+    return len(CHANNELS) + len(privileged_channels(privileged))
 
 
 @dataclass(frozen=True)

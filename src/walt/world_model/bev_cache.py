@@ -2,8 +2,10 @@
 
 ``<store>/bev/<hash>/<split>_history.npy`` (N, C, H, W/8) and ``<split>_future.npy`` (N, 3*4, H, W/8)
 are ``numpy.packbits`` along the last axis, in the scene index's order (row = ``scene_idx``), with
-``<split>_tokens.json`` to check the alignment. Logs are rendered by worker processes and written
-through a memory map into a temporary file that is renamed when complete.
+``<split>_tokens.json`` to check the alignment. Future rasters are rendered for the splits the world
+model learns from (train, val) and, for a privileged world model, whose encoder sees them, for test
+too. Logs are rendered by worker processes and written through a memory map into a temporary file
+that is renamed when complete.
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ from walt.data.index import SceneIndex
 from walt.data.navsim import read_log
 from walt.utils.io import atomic_write_json
 from walt.utils.pool import process_pool
-from walt.world_model.bev import CHANNELS, FUTURE, Grid, MapLayers, Rasterizer
+from walt.world_model.bev import CHANNELS, FUTURE, Grid, MapLayers, Rasterizer, privileged_channels
 
 BEV_VERSION = 1
+FUTURE_SPLITS = ("train", "val")  # the splits with future rasters: the world model's targets
 
 
 def _render_log(job) -> tuple[np.ndarray, np.ndarray | None]:
@@ -116,6 +119,29 @@ class BevArrays:
         """(..., W/8) uint8 bits -> (..., W) float32 in {0, 1}."""
         return np.unpackbits(packed, axis=-1).astype(np.float32)
 
+    def inputs(self, rows, privileged: tuple[str, ...] = ()) -> np.ndarray:
+        """(len(rows), C, H, W) float32: the encoder's input for these rows (any index numpy takes),
+        the history raster and, for a privileged world model, the future of its ``privileged`` layers
+        (``walt.world_model.bev.privileged_channels``)."""
+        history = self.unpack(self.history[rows])
+        if not privileged:
+            return history
+        if self.future is None:
+            raise FileNotFoundError(
+                f"{self._root}: split '{self._split}' has no future rasters, which a privileged world model "
+                f"({list(privileged)}) reads as input"
+            )
+        future = self.unpack(self.future[rows][:, privileged_channels(privileged)])
+        return np.concatenate([history, future], axis=1)
 
-def bev_key(world_hash: str, grid: Grid) -> dict:
-    return {"world": world_hash, "grid": asdict(grid), "version": BEV_VERSION}
+
+def future_splits(privileged: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """The splits that get future rasters: the targets', and every split's for a privileged encoder."""
+    return (*FUTURE_SPLITS, "test") if privileged else FUTURE_SPLITS
+
+
+def bev_key(world_hash: str, grid: Grid, future: tuple[str, ...] = FUTURE_SPLITS) -> dict:
+    """The BEV entry's key. ``future`` enters it only where it differs from ``FUTURE_SPLITS``, so the
+    entries made before a split could have a future keep their hash."""
+    key = {"world": world_hash, "grid": asdict(grid), "version": BEV_VERSION}
+    return key if tuple(future) == FUTURE_SPLITS else key | {"future": sorted(future)}

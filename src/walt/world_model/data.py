@@ -14,12 +14,13 @@ from walt.world_model.bev_cache import BevArrays
 
 
 class BevDataset(Dataset):
-    """History raster and future target of every scene of a split, unpacked per batch."""
+    """The encoder's input (``BevArrays.inputs``: the history raster, and the future of the
+    ``privileged`` layers) and the future target of every scene of a split, unpacked per batch."""
 
-    def __init__(self, arrays: BevArrays, future: bool = True):
+    def __init__(self, arrays: BevArrays, future: bool = True, privileged: tuple[str, ...] = ()):
         if future and arrays.future is None:
             raise ValueError("these BEV rasters have no future targets")
-        self.arrays, self.future = arrays, future
+        self.arrays, self.future, self.privileged = arrays, future, tuple(privileged)
 
     def __len__(self) -> int:
         return len(self.arrays)
@@ -28,7 +29,7 @@ class BevDataset(Dataset):
         rows = np.sort(np.asarray(indices, dtype=np.int64))  # sorted reads from the memory map
         order = np.argsort(np.argsort(np.asarray(indices)))
         batch = {
-            "bev": torch.from_numpy(BevArrays.unpack(self.arrays.history[rows])[order]),
+            "bev": torch.from_numpy(self.arrays.inputs(rows, self.privileged)[order]),
             "scene_idx": torch.from_numpy(rows[order]),
         }
         if self.future:
@@ -44,9 +45,17 @@ def _collate(batch):
 
 
 class BevDataModule(L.LightningDataModule):
-    def __init__(self, train: BevArrays, val: BevArrays, batch_size: int, seed: int, num_workers: int = 0):
+    def __init__(
+        self,
+        train: BevArrays,
+        val: BevArrays,
+        batch_size: int,
+        seed: int,
+        num_workers: int = 0,
+        privileged: tuple[str, ...] = (),
+    ):
         super().__init__()
-        self.train_set, self.val_set = BevDataset(train), BevDataset(val)
+        self.train_set, self.val_set = BevDataset(train, privileged=privileged), BevDataset(val, privileged=privileged)
         self.batch_size, self.seed, self.num_workers = int(batch_size), int(seed), int(num_workers)
 
     def has_split(self, split: str) -> bool:
