@@ -6,7 +6,10 @@ the convergence criterion on its last epochs, and the setting the criterion choo
 
 A SWEEP_DIR is a ``walt-train -m stage=tokenizer ...`` sweep folder (``experiments/grid/stage1_convergence.sh``
 writes one per setting); each job folder's ``tb/tokenizer_<objective>/`` events are read. ``--split-by KEY``
-makes one setting per value of that override (the peak sweep: ``tokenizer.optim.lr``).
+makes one setting per value of that override (the peak sweep: ``tokenizer.optim.lr``). Every curve read
+is also written to ``<out>.csv`` (setting, objective, seed, tag, step, value), and such a file is read back
+in place of a sweep folder (``SETTING=<file>.csv``: that setting's runs; ``<file>.csv``: all of them), so
+a result can be combined with later sweeps once the logs are gone.
 
 The criterion, the same for every tokenizer: a run has converged when the last ``--tail`` epochs' val ADE
 lie within ``--band`` times their median (max <= band x median and min >= median / band); a setting
@@ -17,6 +20,7 @@ qualifies when every run of it (every objective, every seed) has; among those, t
 from __future__ import annotations
 
 import argparse
+import csv
 import statistics
 import sys
 import time
@@ -88,10 +92,37 @@ def planned_epochs(job: Path) -> int:
     return int(OmegaConf.load(job / ".hydra" / "config.yaml").tokenizer.train.epochs)
 
 
+def write_csv(runs: list[Run], path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["setting", "objective", "seed", "tag", "step", "value"])
+        for r in runs:
+            for tag, points in r.curves.items():
+                w.writerows([r.setting, r.objective, r.seed, tag, step, repr(value)] for step, value in points)
+
+
+def read_csv(path: Path, setting: str | None) -> list[Run]:
+    """The runs of a ``write_csv`` file (only ``setting``'s, if given)."""
+    runs: dict[tuple[str, str, int], Run] = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            if setting is not None and row["setting"] != setting:
+                continue
+            key = (row["setting"], row["objective"], int(row["seed"]))
+            run = runs.setdefault(key, Run(*key, curves={t: [] for t in TAGS}))
+            run.curves.setdefault(row["tag"], []).append((int(row["step"]), float(row["value"])))
+    if not runs:
+        raise SystemExit(f"{path}: no runs{f' of setting {setting!r}' if setting else ''}")
+    return list(runs.values())
+
+
 def read_runs(items: list[str], split_by: str | None) -> list[Run]:
     runs = []
     for item in items:
-        setting, _, sweep = item.partition("=")
+        setting, _, sweep = item.rpartition("=") if item.endswith(".csv") else item.partition("=")
+        if sweep.endswith(".csv"):
+            runs += read_csv(Path(sweep), setting or None)
+            continue
         # a job's folder is named by its overrides, and a group override (tokenizer/optim=paper) nests it
         jobs = sorted(
             {c.parent.parent for c in Path(sweep).rglob(".hydra/config.yaml") if (c.parent.parent / "tb").is_dir()}
@@ -176,6 +207,7 @@ def main() -> None:
     chosen, summary = choose(runs, args.tail, args.band)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     figure(runs, args.out)
+    write_csv(runs, args.out.with_suffix(".csv"))
     lines = [
         f"# Stage 1 convergence: {args.out.stem}",
         "",
