@@ -96,6 +96,46 @@ def test_a_run_that_waited_for_another_reuses_its_entry(tmp_path, caplog):
     assert f"is being built by PID {os.getpid()}" in caplog.text and "reusing it" in caplog.text
 
 
+def test_a_filesystem_without_locks_stops_with_the_store_its_filesystem_and_the_fix(tmp_path, monkeypatch):
+    """Lustre without its flock mount option answers flock with ENOSYS (NFS without a lock manager:
+    ENOLCK): the build stops before anything is written, naming the lock file, the mount and the fix."""
+    import errno
+    import fcntl
+
+    from walt.stages import store as store_module
+
+    mounts = tmp_path / "mounts"
+    mounts.write_text(f"/dev/sda1 / ext4 rw 0 0\n10.0.0.1@tcp:/scratch {tmp_path} lustre rw 0 0\n")
+    monkeypatch.setattr(store_module, "MOUNTS", str(mounts))
+
+    def refuse(fd, op):
+        raise OSError(errno.ENOSYS, os.strerror(errno.ENOSYS))
+
+    entry = StageStore(tmp_path / "store").entry("data", {"k": 1})
+    monkeypatch.setattr(fcntl, "flock", refuse)
+    with pytest.raises(store_module.StoreLockError) as err:
+        entry.ensure(lambda work: pytest.fail("nothing is built without the lock"))
+    text = str(err.value)
+    assert "\n" not in text and str(entry.path.parent / f"{entry.hash}.lock") in text
+    assert f"lustre at {tmp_path}" in text and "paths.store" in text and "flock" in text
+    assert not entry.partial_path.exists() and not entry.is_complete()
+
+
+def test_the_mount_of_a_path_is_the_longest_mount_point_holding_it(tmp_path):
+    from walt.stages.store import mount_of
+
+    table = tmp_path / "mounts"
+    table.write_text(
+        "/dev/sda1 / ext4 rw 0 0\nserver:/home /home nfs4 rw 0 0\nfs@tcp:/lus /home/lus lustre rw 0 0\n"
+        "x /home/my\\040disk fuse rw 0 0\n"
+    )
+    assert mount_of("/home/lus/runs/store", str(table)) == ("/home/lus", "lustre")
+    assert mount_of("/home/lustre", str(table)) == ("/home", "nfs4")  # a prefix of the name is not a parent
+    assert mount_of("/home/my disk/x", str(table)) == ("/home/my disk", "fuse")
+    assert mount_of("/tmp", str(table)) == ("/", "ext4")
+    assert mount_of("/tmp", str(tmp_path / "missing")) == ("?", "unknown")
+
+
 def test_registry(monkeypatch):
     monkeypatch.setattr("walt.stages.registry.STAGES", dict(STAGES))
     from omegaconf import OmegaConf

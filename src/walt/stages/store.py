@@ -6,7 +6,9 @@ shares one copy. A folder is built under ``<hash>.partial/`` (kept across interr
 stage can resume from what it already wrote) and renamed to ``<hash>/`` only once complete, with
 ``stage.json`` recording what made it (``StageEntry.ensure``). An exclusive lock keeps two processes
 from building the same entry at once: the one that waited says which process holds the lock and
-reuses the entry the other built.
+reuses the entry the other built. A filesystem that refuses file locks (Lustre mounted without
+``flock``, some FUSE and SMB mounts) stops the command with :class:`StoreLockError`, never with two
+writers.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from walt import __version__
+from walt.utils.config import ConfigError
 from walt.utils.hashing import canonical_json, config_hash
 from walt.utils.io import atomic_write_json
 
@@ -161,17 +164,61 @@ class StageEntry:
         return hold_lock(self._lock_path, self.path)
 
 
+class StoreLockError(ConfigError):
+    """The filesystem of a stage store (or a token store) refuses the file locks that keep two writers apart."""
+
+
+MOUNTS = "/proc/mounts"  # the mount table (Linux)
+
+
+def mount_of(path: str | Path, mounts: str | None = None) -> tuple[str, str]:
+    """``(mount point, filesystem type)`` of the mount holding ``path`` (the longest mount point that
+    contains it) in the mount table ``mounts`` (default :data:`MOUNTS`); ``("?", "unknown")`` where it
+    cannot be read."""
+    target = os.path.realpath(path)
+    best = ("?", "unknown")
+    try:
+        lines = Path(mounts or MOUNTS).read_text().splitlines()
+    except OSError:
+        return best
+    for line in lines:
+        fields = line.split()
+        if len(fields) < 3:
+            continue
+        point = fields[1].replace("\\040", " ")
+        inside = target == point or target.startswith(point.rstrip("/") + "/")
+        if inside and (best[0] == "?" or len(point) > len(best[0])):
+            best = (point, fields[2])
+    return best
+
+
+def _flock(lock, mode: int, lock_path: Path) -> None:
+    """``fcntl.flock``; a filesystem that cannot lock is a :class:`StoreLockError` naming the fix
+    (``BlockingIOError``, a lock held by another process, passes through)."""
+    try:
+        fcntl.flock(lock, mode)
+    except BlockingIOError:
+        raise
+    except OSError as err:
+        point, fstype = mount_of(lock_path.parent)
+        raise StoreLockError(
+            f"{lock_path}: the store's filesystem ({fstype} at {point}) refuses file locks ({err.strerror or err}), "
+            "which keep two jobs from building one entry: set paths.store (or the token store) to a folder on a "
+            "filesystem with locks (a local disk, NFSv4), or remount it with locks (Lustre: the mount option flock)"
+        ) from err
+
+
 @contextlib.contextmanager
 def hold_lock(lock_path: Path, subject: Path) -> Iterator[None]:
     """Hold the exclusive lock ``lock_path`` (which records its holder) while ``subject`` is built or
     changed; while another process holds it, say who and since when, then wait."""
     with open(lock_path, "a+") as lock:
         try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB, lock_path)
         except BlockingIOError:
             lock.seek(0)
             log.warning("%s is being built by %s: waiting for it", subject, describe_holder(lock.read()))
-            fcntl.flock(lock, fcntl.LOCK_EX)
+            _flock(lock, fcntl.LOCK_EX, lock_path)
         lock.seek(0)
         lock.truncate()
         holder = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
