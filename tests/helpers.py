@@ -147,3 +147,21 @@ class KillDuring(Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         if type(pl_module).__name__ == self.task and trainer.current_epoch == self.epoch and batch_idx == self.batch:
             os.kill(os.getpid(), signal.SIGKILL)
+
+
+class WarnOnce(Callback):
+    """Send this process ``signal`` (a name: USR2) while ``task`` trains, after batch ``batch`` of ``epoch``,
+    once: the run that does writes ``marker``, and a rerun that finds it sends nothing. SLURM's warning
+    of a job's time limit (``--signal``), or of its preemption, as a submitit job receives it."""
+
+    observes_only = True  # it changes nothing a finished stage holds: not part of the stage's key
+
+    def __init__(self, task: str, marker: str, epoch: int = 1, batch: int = 0, signal: str = "USR2"):
+        self.task, self.marker, self.epoch, self.batch, self.signal = task, Path(marker), int(epoch), int(batch), signal
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if type(pl_module).__name__ != self.task or (trainer.current_epoch, batch_idx) != (self.epoch, self.batch):
+            return
+        if not self.marker.exists():
+            self.marker.write_text(f"{trainer.global_step}\n")
+            os.kill(os.getpid(), getattr(signal, "SIG" + self.signal))

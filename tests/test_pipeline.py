@@ -75,7 +75,8 @@ def test_a_multirun_with_popen_ddp_is_refused(tmp_path):
         text=True,
         timeout=120,
     )
-    assert out.returncode != 0 and "ddp_spawn" in out.stderr + out.stdout
+    assert out.returncode == 2 and "ddp_spawn" in out.stderr and "basic launcher" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr  # one line, no traceback
 
 
 @pytest.mark.slow

@@ -96,6 +96,90 @@ def test_a_run_that_waited_for_another_reuses_its_entry(tmp_path, caplog):
     assert f"is being built by PID {os.getpid()}" in caplog.text and "reusing it" in caplog.text
 
 
+def _finish_as_rank0(entry, after: threading.Event | None = None, delay: float = 0.3) -> threading.Thread:
+    """What rank 0 (of this job or another) does last: finalise the entry (a manifest, the rename)."""
+
+    def finish():
+        if after is not None:
+            after.wait(10)
+        time.sleep(delay)
+        (entry.partial_path / "stage.json").write_text(json.dumps({"stage": entry.stage, "hash": entry.hash}))
+        os.replace(entry.partial_path, entry.path)
+
+    thread = threading.Thread(target=finish)
+    thread.start()
+    return thread
+
+
+@pytest.mark.parametrize("whose", ["another job", "this job"])
+def test_a_secondary_rank_joins_only_its_own_rank0s_training_build(tmp_path, monkeypatch, whose):
+    """A DDP rank other than 0 (SLURM task 1 of job 7) at a training entry: it joins the fit only once
+    rank 0 of its own job has said it builds the entry; where another job's rank 0 builds it (and this
+    job's rank 0 waits on the lock, then reuses it) it never starts a fit of its own."""
+    from walt.stages.store import RANK0, job_identity
+
+    monkeypatch.setenv("SLURM_PROCID", "1")
+    monkeypatch.setenv("SLURM_JOB_ID", "7")
+    entry = StageStore(tmp_path).entry("tokenizer", {"seed": 0})
+    entry.partial_path.mkdir(parents=True)
+    rank0 = job_identity() | ({"job": "slurm:99./0"} if whose == "another job" else {})
+    (entry.partial_path / RANK0).write_text(json.dumps(rank0))
+    fitting = threading.Event()
+    finish = _finish_as_rank0(entry, after=fitting if whose == "this job" else None)
+    fits = []
+
+    def fit(work):
+        fits.append(work)
+        fitting.set()
+
+    assert entry.ensure(fit, collective=True).is_complete()
+    finish.join()
+    assert fits == ([entry.partial_path] if whose == "this job" else [])
+
+
+def test_rank0_of_a_job_is_recognised_by_its_job_or_as_the_parent_process():
+    """Lightning's own ddp launcher starts ranks 1.. as children of rank 0, with no job variables."""
+    import socket
+
+    from walt.stages.store import same_job
+
+    mine = {"job": None, "host": socket.gethostname(), "pid": os.getpid()}
+    assert same_job({"job": None, "host": socket.gethostname(), "pid": os.getppid()}, mine)
+    assert not same_job({"job": None, "host": socket.gethostname(), "pid": os.getpid() + 1}, mine)
+    assert same_job({"job": "slurm:7./0", "pid": 1}, {"job": "slurm:7./0"})
+    assert not same_job({"job": "slurm:7./0"}, {"job": "slurm:7./1"}) and not same_job({}, mine)
+
+
+def test_a_secondary_rank_waits_for_rank0s_external_token_store(tmp_path):
+    """world_model=external on a DDP rank other than 0: it returns only once the store's manifest holds
+    every configured split and rank 0 has released the store's lock."""
+    from walt.stages.store import hold_lock
+    from walt.stages.tokens import LOCK, _wait_for_rank0
+
+    manifest = tmp_path / "manifest.json"
+
+    def write(splits):
+        manifest.write_text(json.dumps({"world_model": {"config_hash": "h"}, "splits": splits}))
+
+    write(["train"])  # an earlier run's store, which rank 0 now extends by the test split
+    released = []
+
+    def extend():
+        with hold_lock(tmp_path / LOCK, tmp_path):
+            time.sleep(0.2)
+            write(["test", "train"])
+            time.sleep(0.5)  # still verifying under the lock
+            released.append(time.monotonic())
+
+    rank0 = threading.Thread(target=extend)
+    rank0.start()
+    time.sleep(0.05)
+    _wait_for_rank0(tmp_path, ["train", "test"], "h", poll=0.05)
+    returned = time.monotonic()
+    rank0.join()
+    assert released and returned >= released[0]
+
+
 def test_a_filesystem_without_locks_stops_with_the_store_its_filesystem_and_the_fix(tmp_path, monkeypatch):
     """Lustre without its flock mount option answers flock with ENOSYS (NFS without a lock manager:
     ENOLCK): the build stops before anything is written, naming the lock file, the mount and the fix."""

@@ -13,11 +13,17 @@ import difflib
 import os
 import re
 import sys
+import warnings
 from collections.abc import Callable, Iterator
 
 from omegaconf import DictConfig, OmegaConf
 
 FULL_ERROR = "HYDRA_FULL_ERROR"
+# walt's launcher presets (conf/hydra/launcher/submitit_*.yaml) are merged over the submitit plugin's typed
+# configs of the same names: what Hydra 1.3 calls automatic schema matching, and warns about on every run
+# (in this process and in each submitit job, which imports this module when it loads its task function)
+SCHEMA_MATCHING = r"\s*'hydra/launcher/submitit_(local|slurm)' is validated against ConfigStore schema"
+warnings.filterwarnings("ignore", message=SCHEMA_MATCHING, category=UserWarning)
 
 
 def hydra_command(config_name: str, app: str, body: Callable[[DictConfig], None]) -> Callable[[], None]:

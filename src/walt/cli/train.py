@@ -15,6 +15,7 @@ from walt.cli.app import hydra_command
 from walt.eval.score import TABLE_COLUMNS
 from walt.stages import StageContext, StageStore, stage_plan
 from walt.stages.preflight import check
+from walt.utils.config import ConfigError
 from walt.utils.io import atomic_write_json
 
 log = logging.getLogger("walt")
@@ -30,15 +31,22 @@ def _single_log_output() -> None:
         logger.propagate = True
 
 
+BASIC_LAUNCHER = "hydra._internal.core_plugins.basic_launcher.BasicLauncher"
+
+
 def _refuse_popen_ddp_in_multirun(cfg: DictConfig) -> None:
+    """``strategy=ddp`` re-runs the command line once per rank, which Hydra's basic launcher (all jobs
+    in this process) cannot; a submitit job's ranks are its tasks, started by SLURM (or torchrun)."""
     from hydra.types import RunMode
 
+    hydra_cfg = HydraConfig.get()
     strategy = str(OmegaConf.select(cfg, "trainer.strategy", default=""))
-    if HydraConfig.get().mode == RunMode.MULTIRUN and strategy == "ddp":
-        raise ValueError(
-            "trainer.strategy=ddp starts one process per GPU by re-running the command line, which a Hydra "
-            "multirun cannot do; use trainer=ddp_cpu / strategy=ddp_spawn for a local sweep, or a submitit "
-            "launcher (hydra/launcher=submitit_slurm) that starts each job with its own ranks"
+    launcher = str(OmegaConf.select(hydra_cfg, "launcher._target_", default=BASIC_LAUNCHER))
+    if hydra_cfg.mode == RunMode.MULTIRUN and strategy == "ddp" and launcher == BASIC_LAUNCHER:
+        raise ConfigError(
+            "trainer.strategy=ddp starts one process per GPU by re-running the command line, which Hydra's basic "
+            "launcher cannot do in a multirun; use trainer=ddp_cpu / strategy=ddp_spawn for a local sweep, or a "
+            "submitit launcher (hydra/launcher=submitit_slurm) whose jobs' tasks are the ranks"
         )
 
 
@@ -93,6 +101,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         started = time.perf_counter()
         ctx.results[stage.name] = stage.run(cfg, ctx)
         timings[stage.name] = round(time.perf_counter() - started, 3)
+    from walt.stages.store import secondary_rank
+
+    if secondary_rank():  # a DDP rank other than 0 trained beside it; rank 0 writes the run's record
+        return ctx.results
     record = {"walt_version": __version__, "stages": ctx.results, "seconds": timings}
     atomic_write_json(output_dir / "stages.json", record)
     if {"planner", "plan", "eval"} & set(ctx.results):

@@ -45,13 +45,15 @@ MakeTask = Callable[[], tuple[Any, Any]]  # () -> (datamodule, task), called aft
 
 def callbacks(cfg: DictConfig, work: Path, monitor: str | None) -> list:
     """The stage's callbacks: ``ResumeCheckpoint`` (``work/checkpoints/last.ckpt`` after every epoch and
-    every ``checkpoint_every_n_steps``, what an interrupted stage resumes from), then the configured
+    every ``checkpoint_every_n_steps``, and when the job's launcher warns of its time limit: what an
+    interrupted or requeued stage resumes from), then the configured
     ones; ``model_checkpoint`` keeps the best epoch by ``monitor`` where the stage selects one
     (``best.ckpt``) and is left out otherwise."""
-    from walt.tasks.callbacks import ResumeCheckpoint, StopOnNonFinite
+    from walt.tasks.callbacks import ResumeCheckpoint, StopOnNonFinite, preemption_signal
 
     every = int(OmegaConf.select(cfg, "checkpoint_every_n_steps", default=0) or 0)
-    out = [StopOnNonFinite(), ResumeCheckpoint(work / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt", every)]
+    resume = ResumeCheckpoint(work / CHECKPOINTS / f"{LAST_CHECKPOINT}.ckpt", every, preemption_signal())
+    out = [StopOnNonFinite(), resume]
     for name, spec in (OmegaConf.select(cfg, "callbacks") or {}).items():
         if spec is None:
             continue
@@ -168,7 +170,7 @@ def write_metrics(fitted: Fitted, epochs: int, **stage_metrics) -> dict:
 def ensure_built(entry: StageEntry, make: Callable[[Path], object]) -> dict:
     """Build ``entry`` with ``make(work)`` unless it is complete (``StageEntry.ensure``); its ``metrics.json``
     (``{}`` on a DDP rank other than 0, which only takes part in the fit)."""
-    entry.ensure(make)
+    entry.ensure(make, collective=True)  # every DDP rank fits; rank 0 alone finalises
     if secondary_rank():
         return {}
     return entry.metrics()

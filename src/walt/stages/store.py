@@ -44,10 +44,40 @@ SCENES = "scenes.csv"  # eval: one row of sub-scores per scored scene
 SUMMARY = "summary.json"  # eval: the means over the scored scenes
 
 
+RANK_VARIABLES = ("RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID")  # torchrun, Lightning's launcher, SLURM
+
+
 def secondary_rank() -> bool:
     """True in a DDP process other than global rank 0 that its launcher started with the same command
-    (Lightning's ``ddp`` launcher, torchrun, SLURM); such a process never builds or finalises an entry."""
-    return any(int(os.environ.get(k, "0") or 0) > 0 for k in ("RANK", "LOCAL_RANK", "NODE_RANK"))
+    (Lightning's ``ddp`` launcher, torchrun, the tasks of a SLURM job); such a process never builds or
+    finalises an entry: it takes part in a training stage's fit and waits for rank 0's other entries."""
+    return any(int(os.environ.get(k, "0") or 0) > 0 for k in RANK_VARIABLES)
+
+
+RANK0 = ".rank0.json"  # in <hash>.partial/ while rank 0 of a DDP job builds a training entry: which job
+
+
+def job_identity() -> dict[str, Any]:
+    """What the ranks of one DDP job share and other jobs do not: the SLURM job step (and its requeue
+    count), torchrun's run and rendezvous address, or a local submitit job; and this process's host and
+    PID (Lightning's own ``ddp`` launcher starts the other ranks as this process's children)."""
+    env = os.environ
+    if "SLURM_JOB_ID" in env:
+        job = f"slurm:{env['SLURM_JOB_ID']}.{env.get('SLURM_STEP_ID', '')}/{env.get('SLURM_RESTART_COUNT', '0')}"
+    elif "TORCHELASTIC_RUN_ID" in env:
+        job = f"torchrun:{env['TORCHELASTIC_RUN_ID']}@{env.get('MASTER_ADDR')}:{env.get('MASTER_PORT')}"
+    elif "SUBMITIT_LOCAL_JOB_ID" in env:
+        job = f"submitit:{env['SUBMITIT_LOCAL_JOB_ID']}"
+    else:
+        job = None
+    return {"job": job, "host": socket.gethostname(), "pid": os.getpid()}
+
+
+def same_job(rank0: Mapping[str, Any], mine: Mapping[str, Any]) -> bool:
+    """Whether ``rank0`` (a ``job_identity`` that rank 0 wrote) is rank 0 of this process's job."""
+    if rank0.get("job") is not None:
+        return rank0["job"] == mine.get("job")
+    return bool(rank0) and rank0.get("host") == mine.get("host") and rank0.get("pid") == os.getppid()
 
 
 class StageEntry:
@@ -103,7 +133,7 @@ class StageEntry:
             raise FileNotFoundError(f"{path} is missing: the {self.stage} entry {self.hash} is incomplete")
         return json.loads(path.read_text())
 
-    def ensure(self, make: Callable[[Path], object], restart: bool = False) -> StageEntry:
+    def ensure(self, make: Callable[[Path], object], restart: bool = False, collective: bool = False) -> StageEntry:
         """Build the entry with ``make(work)`` unless it is complete; returns the entry.
 
         ``work`` is ``<hash>.partial/``: it keeps what an interrupted earlier build wrote
@@ -111,14 +141,20 @@ class StageEntry:
         on an exception it is left in place for the next attempt. Builds of one entry take turns
         under an exclusive lock (a waiting run says which process holds it), and a run that waited
         while another built the entry reuses that entry.
+
+        In a DDP job only global rank 0 builds and finalises. A ``collective`` build (a training stage's
+        fit, in which every rank takes part) is joined by this job's other ranks once rank 0 has taken
+        the lock and said so (``RANK0``, naming its job); they wait instead where rank 0 finds the entry
+        built by another job, or waits for one that builds it. Any other build is rank 0's alone, and
+        the other ranks wait until the entry is complete.
         """
         if self.is_complete():
             return self
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if secondary_rank():  # a DDP rank started by its launcher: rank 0 holds the lock and finalises
-            self.partial_path.mkdir(parents=True, exist_ok=True)
-            make(self.partial_path)
-            return self
+        if secondary_rank():
+            if collective and self._rank0_of_this_job_builds():
+                make(self.partial_path)
+            return self.wait_until_complete()  # what runs next reads the entry rank 0 finalises
         with self._locked():
             if self.is_complete():
                 log.info("%s was built by another run while this one waited: reusing it", self.path)
@@ -126,8 +162,12 @@ class StageEntry:
             if restart and self.partial_path.exists():
                 shutil.rmtree(self.partial_path)
             self.partial_path.mkdir(exist_ok=True)
+            rank0 = self.partial_path / RANK0
+            if collective:
+                atomic_write_json(rank0, job_identity())
             started = time.time()
             make(self.partial_path)
+            rank0.unlink(missing_ok=True)
             atomic_write_json(
                 self.partial_path / MANIFEST,
                 {
@@ -143,6 +183,29 @@ class StageEntry:
             if self.path.exists():  # an incomplete leftover without manifest
                 shutil.rmtree(self.path)
             os.replace(self.partial_path, self.path)
+        return self
+
+    def _rank0_of_this_job_builds(self, poll: float = 0.5) -> bool:
+        """On a DDP rank other than 0: wait until rank 0 of this job has begun building the entry (True:
+        join its fit) or the entry is complete (False: built by rank 0 or by another job)."""
+        log.info("%s: waiting for rank 0 to build it (this rank joins its fit) or to find it built", self.path)
+        mine = job_identity()
+        while not self.is_complete():
+            try:
+                theirs = json.loads((self.partial_path / RANK0).read_text())
+            except (OSError, ValueError):
+                theirs = {}
+            if same_job(theirs, mine):
+                return True
+            time.sleep(poll)
+        return False
+
+    def wait_until_complete(self, poll: float = 1.0) -> StageEntry:
+        """Wait for another process (rank 0 of this DDP job) to finish building the entry."""
+        if not self.is_complete():
+            log.info("%s: rank 0 builds it; this rank waits", self.path)
+        while not self.is_complete():  # rank 0 failing ends the job (torchrun, srun), and with it this wait
+            time.sleep(poll)
         return self
 
     def reopen(self, prepare: Callable[[Path], object] | None = None) -> Path:
@@ -228,6 +291,20 @@ def hold_lock(lock_path: Path, subject: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def lock_is_held(lock_path: Path) -> bool:
+    """Whether another process holds the exclusive lock ``lock_path`` now (``hold_lock``)."""
+    try:
+        with open(lock_path) as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(lock, fcntl.LOCK_UN)
+            return False
+    except FileNotFoundError:
+        return False
 
 
 def describe_holder(record: str) -> str:

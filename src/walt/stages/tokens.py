@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,7 @@ from tqdm.auto import tqdm
 
 from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
-from walt.stages.store import StageEntry, StageStore, hold_lock, secondary_rank
+from walt.stages.store import StageEntry, StageStore, hold_lock, lock_is_held, secondary_rank
 from walt.stages.world_model import ensure_bev, privileged, world_model_entry
 from walt.utils.config import ConfigError, plain
 
@@ -161,6 +162,8 @@ def encode_external(cfg: DictConfig) -> dict[str, Any]:
         )
     root = Path(str(w.store))
     if secondary_rank():  # a DDP rank started by its launcher: rank 0 encodes, the others only read
+        splits = [n for n, spec in cfg.data.splits.items() if spec is not None]
+        _wait_for_rank0(root, splits, str(w.config_hash))
         return {"path": str(root), "world_model": str(w.config_hash)}
     root.mkdir(parents=True, exist_ok=True)
     with hold_lock(root / LOCK, root):  # one writer at a time: encoding, extending, repairing
@@ -278,6 +281,18 @@ def _repair_or_rebuild(entry: StageEntry, world_model_hash: str, rebuild: bool) 
         log.warning("%s; repairing it: the %d rows before the damage are kept, the rest encoded again", damage, kept)
 
     entry.reopen(repair)
+
+
+def _wait_for_rank0(root: Path, splits: list[str], config_hash: str, poll: float = 1.0) -> None:
+    """On a DDP rank other than 0: wait until the store's manifest carries ``config_hash`` and every
+    configured split, and no one holds its lock (rank 0 encodes, extends or repairs it under the lock)."""
+    log.info("%s: rank 0 encodes the tokens; this rank waits for splits %s", root, ", ".join(splits))
+    while True:
+        recorded = _recorded(root)
+        covered = str(recorded.get("config_hash")) == config_hash and set(splits) <= set(recorded.get("splits", []))
+        if covered and not lock_is_held(root / LOCK):
+            return
+        time.sleep(poll)
 
 
 def _recorded(root: Path) -> dict[str, Any]:

@@ -88,9 +88,9 @@ def run_world(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     world = world_config(cfg.world)
     entry = ctx.store.entry("world", world.key())
     if not entry.is_complete():
-        log.info("generating the embedded world into %s", entry.partial_path)
 
         def make(work: Path) -> None:
+            log.info("generating the embedded world into %s", work)  # under the lock: once, by one run
             result = generate(world, work)
             summary = {
                 "seconds": result["seconds"],

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import atexit
+import logging
 import os
+import signal
 from pathlib import Path
 
 import torch
@@ -11,6 +13,8 @@ from lightning.pytorch import Callback
 from lightning.pytorch.callbacks import BasePredictionWriter
 
 from walt.utils.io import atomic_write_pickle
+
+log = logging.getLogger(__name__)
 
 
 def _destroy_process_group() -> None:
@@ -37,22 +41,70 @@ class ResumeCheckpoint(Callback):
     then renamed over the previous one, which is kept as ``previous.ckpt``. A stage killed at any moment
     resumes from the last checkpoint (``resume_from``), with the training loader's position in it
     (``walt.data.sampler.ResumableLoader``); a checkpoint Lightning saves only when training ends
-    (``ModelCheckpoint(save_top_k=0, save_last=True)``) would lose every epoch."""
+    (``ModelCheckpoint(save_top_k=0, save_last=True)``) would lose every epoch.
 
-    def __init__(self, path: str | os.PathLike, every_n_steps: int = 0):
+    ``warning``: the signal by which the job's launcher warns of a time limit or a preemption
+    (``preemption_signal``). Its handler is set aside while the stage trains: the warning is noted,
+    ``last.ckpt`` written after the step in progress (all DDP ranks agree on which), and the launcher's
+    handler run then, which requeues the job; a warning in the fit's last step is honoured when the fit
+    ends. The requeued job resumes from that checkpoint to the weights of an uninterrupted run."""
+
+    def __init__(self, path: str | os.PathLike, every_n_steps: int = 0, warning: signal.Signals | None = None):
         self.path = Path(path)
         self.previous = self.path.with_name(PREVIOUS)
         self.every_n_steps = int(every_n_steps)
+        self.warning, self.warned, self._launcher_handler = warning, False, None
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        if self.warning is not None:
+            self._launcher_handler = signal.signal(self.warning, self._note_warning)
+
+    def _note_warning(self, signum, frame) -> None:
+        log.warning("%s: writing last.ckpt after this step, then the job is requeued", signal.Signals(signum).name)
+        self.warned = True
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         # not after an epoch's last batch: its validation and the end-of-epoch checkpoint follow
-        due = self.every_n_steps and trainer.global_step % self.every_n_steps == 0
         stepped = (batch_idx + 1) % trainer.accumulate_grad_batches == 0  # not inside an accumulation
-        if due and stepped and batch_idx + 1 < trainer.num_training_batches:
+        if not stepped or batch_idx + 1 >= trainer.num_training_batches:
+            return
+        warned = self._agreed_warning(trainer)
+        if warned or (self.every_n_steps and trainer.global_step % self.every_n_steps == 0):
             self._save(trainer)
+        if warned:
+            self._hand_over()
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
-        self._save(trainer)
+        self._save(trainer)  # a warning now waits for the next step: the epoch's best checkpoint comes after
+
+    def on_fit_end(self, trainer, pl_module) -> None:
+        if self.warning is not None and self._agreed_warning(trainer):
+            self._hand_over()  # last.ckpt holds the last epoch: the requeued job finalises the entry
+        self._restore()
+
+    def on_exception(self, trainer, pl_module, exception) -> None:
+        self._restore()
+
+    def _agreed_warning(self, trainer) -> bool:
+        if self.warning is None:
+            return False
+        if trainer.world_size == 1:
+            return self.warned
+        return bool(trainer.strategy.reduce_boolean_decision(self.warned, all=False))  # warned on any rank
+
+    def _restore(self) -> None:
+        if self._launcher_handler is not None:
+            signal.signal(self.warning, self._launcher_handler)
+            self._launcher_handler = None
+
+    def _hand_over(self) -> None:
+        """Run the launcher's handler (submitit's requeues the job and exits); a rank it leaves running
+        (a DDP rank other than 0: rank 0 requeues the whole job) exits here."""
+        handler = self._launcher_handler
+        self._restore()
+        if callable(handler):
+            handler(self.warning, None)
+        raise SystemExit(f"{signal.Signals(self.warning).name}: last.ckpt written; the requeued job resumes from it")
 
     def _save(self, trainer) -> None:
         tmp = self.path.with_name(f".{self.path.name}.tmp")
@@ -62,6 +114,17 @@ class ResumeCheckpoint(Callback):
                 os.replace(self.path, self.previous)
             os.replace(tmp, self.path)
         trainer.strategy.barrier("walt_resume_checkpoint")
+
+
+def preemption_signal() -> signal.Signals | None:
+    """The signal by which this process's launcher warns of the job's time limit or its preemption, where
+    the launcher handles one: a submitit job's (``SUBMITIT_PREEMPT_SIGNAL``, USR2 unless set; on SLURM
+    sent ``signal_delay_s`` before the time limit, and on preemption), whose handler requeues the job.
+    ``None`` outside such a job."""
+    if "SUBMITIT_FOLDER" not in os.environ:  # set by submitit's job runner
+        return None
+    warning = getattr(signal, "SIG" + os.environ.get("SUBMITIT_PREEMPT_SIGNAL", "USR2"), None)
+    return warning if warning is not None and callable(signal.getsignal(warning)) else None
 
 
 PREVIOUS = "previous.ckpt"
@@ -92,8 +155,6 @@ def resume_from(path: str | os.PathLike) -> Path | None:
     """The checkpoint to resume from: ``last.ckpt`` or, if it cannot be read, the ``previous.ckpt``
     before it (an unreadable file is moved aside to ``<name>.unreadable``, with a warning naming it);
     ``None`` when there is none (the stage starts from scratch)."""
-    import logging
-
     path = Path(path)
     for candidate in (path, path.with_name(PREVIOUS)):
         if not candidate.is_file():
@@ -104,9 +165,7 @@ def resume_from(path: str | os.PathLike) -> Path | None:
         except Exception as err:  # a truncated or damaged file: torch names no path, so say which
             aside = candidate.with_name(candidate.name + ".unreadable")
             os.replace(candidate, aside)
-            logging.getLogger(__name__).warning(
-                "%s cannot be read (%s: %s); moved aside to %s", candidate, type(err).__name__, err, aside
-            )
+            log.warning("%s cannot be read (%s: %s); moved aside to %s", candidate, type(err).__name__, err, aside)
     return None
 
 
