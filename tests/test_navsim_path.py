@@ -100,9 +100,12 @@ def _split_tokens(cwd: Path, overrides: list[str], split: str) -> tuple[list[str
     return dm.dataset(split).index.tokens.tolist(), dm
 
 
+def _latest_results_path(cwd: Path) -> Path:
+    return sorted((cwd / "walt-outputs" / "logs").glob("*/runs/*/results.json"))[-1]
+
+
 def _latest_results(cwd: Path) -> dict:
-    runs = sorted((cwd / "walt-outputs" / "logs").glob("*/runs/*/results.json"))
-    return json.loads(runs[-1].read_text())
+    return json.loads(_latest_results_path(cwd).read_text())
 
 
 def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monkeypatch):
@@ -136,6 +139,13 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     results = _latest_results(cwd)
     assert {"tokenizer", "planner", "plan"} <= set(results["stage_hashes"]) and "eval" not in results
     assert "closed loop  not scored here" in out.stdout
+    assert results["pdms"] is None and results["epdms"] is None  # explicitly not scored, not left out
+    assert "trained (no val split configured)" in out.stdout and "nan" not in out.stdout
+    run_dir = Path(_latest_results_path(cwd)).parent
+    out = _run(cwd, [walt_exe("walt-analyze"), str(run_dir), "--samples", "50"])  # real logs, external tokens
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "plans: not drawn: the qualitative plans and correspondence maps draw the embedded" in out.stdout
+    assert (run_dir / "analysis" / "representation.png").is_file()
     plans = load_predictions(results["plans"]["plans"])
     assert sorted(plans) == sorted(test_tokens) and results["plans"]["scenes"] == len(test_tokens)
     assert all(p.shape == (8, 3) and np.isfinite(p).all() for p in plans.values())

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from walt.analysis.representation import figure
+from walt.cli.app import one_line_errors
 from walt.data.behavior import BEHAVIOR_CLASSES
 from walt.experiments import EXPERIMENTS, OBJECTIVES
 from walt.stages.results import RunResult, read_results
@@ -92,6 +93,19 @@ def _test_data(config: dict):
     return dm.dataset("test")
 
 
+def needs_embedded(config: dict) -> str | None:
+    """Why the plan figures cannot be drawn for a run of ``config`` (``None`` when they can): they draw
+    each scene on the embedded world model's BEV raster, which real logs and external world models lack."""
+    world, world_model = config["world"]["kind"], config["world_model"]["kind"]
+    if world == "embedded" and world_model == "embedded":
+        return None
+    return (
+        f"the qualitative plans and correspondence maps draw the embedded world model's BEV rasters, which a run "
+        f"with world.kind={world}, world_model.kind={world_model} does not have; the representation analysis "
+        "is written"
+    )
+
+
 def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
     """Qualitative plans of every variant (several sample seeds) vs. the ground truth on the BEV for
     braking / straight / turn / curve test scenes, and the WALT correspondence maps of the same scenes.
@@ -113,6 +127,8 @@ def plan_figures(root: Path, sample_seeds=(0, 1, 2)) -> dict:
 
     runs = read_results(root)
     config = runs[0]["config"]
+    if unavailable := needs_embedded(config):
+        return {"skipped": unavailable, "cases": {}}
     store = runs[0].store
     test = _test_data(config)
     a = test.index.arrays
@@ -172,8 +188,11 @@ def write_summary(root: Path, written: dict) -> Path:
     """``<root>/analysis/README.md`` linking every figure, with the representation numbers."""
     out = Path(root) / "analysis"
     lines = ["# Analysis", "", (out / "representation.md").read_text().split("\n", 1)[1].strip(), ""]
-    lines += ["## Qualitative plans (green: ground truth, red: 3 sampled plans)", "", "![plans](plans.png)", ""]
-    lines += ["Scenes: " + ", ".join(f"{c} `{t}`" for c, t in written["cases"].items()), ""]
+    if "skipped" in written:
+        lines += ["## Qualitative plans", "", f"Not drawn: {written['skipped']}.", ""]
+    else:
+        lines += ["## Qualitative plans (green: ground truth, red: 3 sampled plans)", "", "![plans](plans.png)", ""]
+        lines += ["Scenes: " + ", ".join(f"{c} `{t}`" for c, t in written["cases"].items()), ""]
     if "correspondence" in written:
         lines += ["## WALT correspondence maps", "", "![correspondence](correspondence.png)", ""]
     lines += ["TensorBoard: `tensorboard --logdir " + str(out / "tb") + "`", ""]
@@ -187,16 +206,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=1000, help="test scenes for the representation analysis")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    summary = representation_analysis(Path(args.root), args.samples, args.seed)
+    with one_line_errors("walt-analyze"):
+        analyze(Path(args.root), args.samples, args.seed)
+
+
+def analyze(root: Path, samples: int, seed: int) -> None:
+    summary = representation_analysis(root, samples, seed)
     for name, s in summary.items():
         if isinstance(s, dict):
             print(
                 f"{name:>16}: within {s['within_mean']:.3f}, between {s['between_mean']:.3f}, "
                 f"separation {s['separation']:.3f}"
             )
-    written = plan_figures(Path(args.root))
-    print("cases:", ", ".join(f"{c} {t}" for c, t in written["cases"].items()))
-    print(f"written to {write_summary(Path(args.root), written)}")
+    written = plan_figures(root)
+    if "skipped" in written:
+        print(f"plans: not drawn: {written['skipped']}")
+    else:
+        print("cases:", ", ".join(f"{c} {t}" for c, t in written["cases"].items()))
+    print(f"written to {write_summary(root, written)}")
 
 
 if __name__ == "__main__":

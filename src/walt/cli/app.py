@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import errno
 import os
 import re
 import sys
 import warnings
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -68,6 +70,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
     from walt.data.navsim.pickle_io import UnsafePickleError
     from walt.data.token_store import TokenStoreError
     from walt.eval.scene import ScoringError
+    from walt.navsim_agent import PlansError
     from walt.tasks.callbacks import NonFiniteError
     from walt.utils.config import ConfigError
 
@@ -77,6 +80,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
         LogFormatError,
         UnsafePickleError,
         ScoringError,
+        PlansError,
         NonFiniteError,
         FileNotFoundError,
     )
@@ -93,6 +97,27 @@ def one_line_errors(app: str) -> Iterator[None]:
             raise
         print(f"{app}: error: {err}", file=sys.stderr)
         sys.exit(2)
+    except OSError as err:
+        if err.errno != errno.ENOSPC or os.environ.get(FULL_ERROR) == "1":
+            raise
+        print(f"{app}: error: {disk_full_message(err)}", file=sys.stderr)
+        sys.exit(2)
+
+
+def disk_full_message(err: OSError) -> str:
+    """A full disk: the file being written, the entry it belongs to and what it holds so far, the space left."""
+    import shutil
+
+    path = Path(err.filename or ".")
+    entry = next((p for p in (path, *path.parents) if p.name.endswith(".partial")), path.parent)
+    held = sum(f.stat().st_size for f in entry.rglob("*") if f.is_file()) if entry.is_dir() else 0
+    where = next((p for p in (entry, *entry.parents) if p.exists()), Path("."))
+    free = shutil.disk_usage(where).free
+    return (
+        f"no space left on the device writing {path}: {free / 1e6:.1f} MB free there, and {entry} holds "
+        f"{held / 1e6:.1f} MB so far; free space (or move the store: paths.root= / paths.store=) and rerun "
+        "the same command, which resumes from what is written"
+    )
 
 
 def _restore(value: str | None) -> None:

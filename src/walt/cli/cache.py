@@ -12,20 +12,29 @@ from walt.cli.train import run
 def main() -> None:
     args = sys.argv[1:]
     if args[:1] == ["verify"]:
-        from walt.data.token_store import TokenStore, TokenStoreError
-
-        if len(args) != 2:
-            sys.exit("usage: walt-cache verify <token-store directory>")
-        try:
-            store = TokenStore(args[1])
-            store.verify()
-        except TokenStoreError as e:
-            sys.exit(f"walt-cache verify: {e}")
-        print(f"{args[1]}: {len(store)} scenes, {len(store.manifest['shards'])} shards, every checksum matches")
+        verify(args[1:])
         return
     if "--force" in args:  # Hydra has no flags of its own kind: the same as tokens.rebuild=true
         sys.argv = [sys.argv[0], *(a for a in args if a != "--force"), "tokens.rebuild=true"]
     encode()
+
+
+def verify(argv: list[str]) -> None:
+    """``walt-cache verify STORE``: open a token store and check every shard's checksum."""
+    import argparse
+
+    from walt.data.token_store import TokenStore, TokenStoreError
+
+    parser = argparse.ArgumentParser(prog="walt-cache verify", description=verify.__doc__.split(": ", 1)[1])
+    parser.add_argument("store", help="a token store directory (with manifest.json)")
+    store_dir = parser.parse_args(argv).store
+    try:
+        store = TokenStore(store_dir)
+        store.verify()
+    except TokenStoreError as e:
+        print(f"walt-cache verify: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    print(f"{store_dir}: {len(store)} scenes, {len(store.manifest['shards'])} shards, every checksum matches")
 
 
 encode = hydra_command("cache", "walt-cache", run)

@@ -187,8 +187,10 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("roots", nargs="+", help="sweep directories (or any folders with results.json files below)")
     parser.add_argument("--out", help="where to write the markdown (default <first root>/report.md)")
-    parser.add_argument("--bootstrap", type=int, default=2000)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--bootstrap", type=int, default=2000, help="resamples of the log bootstrap behind each interval (2000)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the bootstrap's random seed (0)")
     parser.add_argument("--baseline", default=BASELINE, help=f"the variant differences are taken to ({BASELINE})")
     parser.add_argument(
         "--switch", help="also pair each variant <e><SWITCH> with <e>, e.g. --switch _zero_noise (runs named so)"

@@ -22,10 +22,11 @@ log = logging.getLogger("walt")
 
 
 def _single_log_output() -> None:
-    """Lightning adds its own console handlers; under Hydra's logging they would print every line twice."""
+    """Lightning adds its own console handlers (to ``lightning``, ``lightning.pytorch``, ``lightning.fabric``);
+    under Hydra's logging they would print every line twice."""
     import lightning.pytorch  # noqa: F401  (import now, so its handlers exist before they are removed)
 
-    for name in ("lightning.pytorch", "lightning.fabric"):
+    for name in ("lightning", "lightning.pytorch", "lightning.fabric"):
         logger = logging.getLogger(name)
         logger.handlers.clear()
         logger.propagate = True
@@ -57,7 +58,7 @@ def _headline(cfg: DictConfig, results: dict, output_dir: Path) -> None:
         planner = StageStore(cfg.paths.store).existing("planner", results["stage_hashes"]["planner"])
         lines.append(f"  checkpoints  {planner.checkpoint.parent}")
     lines.append(f"  tensorboard  tensorboard --logdir {cfg.paths.log_dir}")
-    if "pdms" in results or "epdms" in results:
+    if results.get("pdms") or results.get("epdms"):
         lines.append(f"  scores table {output_dir / 'eval' / 'table.md'}")
         parts = []
         if results.get("pdms"):
@@ -79,12 +80,39 @@ def _headline(cfg: DictConfig, results: dict, output_dir: Path) -> None:
         ol = p["open_loop"]
         lines.append(f"  plans        {p['plans']} ({p['scenes']} {p['split']} scenes)")
         lines.append(f"  {p['split']} open loop: ADE {ol['ade']:.3f} m, FDE {ol['fde']:.3f} m")
-        if "eval" not in results:
+        if "eval" not in results and OmegaConf.select(cfg, "eval.metric_cache") is not None:
             lines.append(
-                "  closed loop  not scored here (no metric cache): PDMS / EPDMS of real logs come from navsim's own "
-                "scorer replaying these plans (docs/evaluation.md)"
+                f"  closed loop  not scored by stage={cfg.stage}: stage=eval (or stage=all) scores these plans"
+            )
+        elif "eval" not in results:
+            lines.append(
+                "  closed loop  not scored here (real logs have no metric cache): PDMS / EPDMS come from navsim's "
+                "own scorer replaying these plans (docs/evaluation.md)"
             )
     print("\n".join(lines), flush=True)
+
+
+def _check_world_is_built(cfg: DictConfig, stages: list[str]) -> None:
+    """A run of single stages (``stage=tokenizer``) reads the embedded world that ``stage=all`` builds first:
+    where it is not built, say so before anything is written to the store."""
+    from walt.stages.world import world_entry
+
+    if "world" in stages or OmegaConf.select(cfg, "world.kind") != "embedded":
+        return
+    world = world_entry(cfg.paths.store, cfg.world)
+    if not world.is_complete() and OmegaConf.select(cfg, "eval.predictions"):
+        raise ConfigError(
+            f"{cfg.eval.predictions}: plans are scored in the world they were planned in, and this command's "
+            f"embedded world {world.hash} is not built in {cfg.paths.store}: give the world and scale overrides "
+            "of the run that made them (e.g. scale=tiny)"
+        )
+    if not world.is_complete():
+        raise ConfigError(
+            f"stage={cfg.stage} reads the embedded world {world.hash} (of this command's world and scale "
+            f"overrides), which is not built in {cfg.paths.store}: run the chain (stage=all), or stage=world and "
+            "the stages before this one first; for a store or plans made with other overrides (e.g. scale=tiny), "
+            "give those"
+        )
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -93,6 +121,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     _refuse_popen_ddp_in_multirun(cfg)
     check(cfg)
     plan = stage_plan(cfg)
+    _check_world_is_built(cfg, [s.name for s in plan])
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     ctx = StageContext(store=StageStore(cfg.paths.store), output_dir=output_dir)
     timings = {}

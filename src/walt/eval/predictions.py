@@ -12,28 +12,31 @@ def load_predictions(path: str | Path) -> dict[str, np.ndarray]:
     """A ``{token: (8, 3) poses}`` pickle (restricted unpickler: builtins and numpy only) or a plans
     ``.npz`` (``save_plans_npz``), checked."""
     from walt.data.navsim.pickle_io import loads
+    from walt.navsim_agent import PlansError
 
     path = Path(path)
     if path.suffix == ".npz":
         from walt.navsim_agent import load_plans
 
         return load_plans(str(path))
+    if not path.is_file():
+        raise PlansError(f"{path}: no such predictions file")
     try:
         obj = loads(path.read_bytes())
     except Exception as err:
-        raise ValueError(f"{path}: cannot read predictions ({type(err).__name__}: {err})") from err
+        raise PlansError(f"{path}: cannot read predictions ({type(err).__name__}: {err})") from err
     if not isinstance(obj, dict):
-        raise ValueError(f"{path}: predictions must be a dict {{token: (8, 3) poses}}, got {type(obj).__name__}")
+        raise PlansError(f"{path}: predictions must be a dict {{token: (8, 3) poses}}, got {type(obj).__name__}")
     out = {}
     for token, poses in obj.items():
         try:
             poses = np.asarray(poses, dtype=np.float64)
         except (TypeError, ValueError) as err:
-            raise ValueError(f"{path}: scene {token}: the poses are not numbers ({err})") from None
+            raise PlansError(f"{path}: scene {token}: the poses are not numbers ({err})") from None
         if poses.shape != (8, 3):
-            raise ValueError(f"{path}: scene {token}: expected (8, 3) poses, got shape {poses.shape}")
+            raise PlansError(f"{path}: scene {token}: expected (8, 3) poses, got shape {poses.shape}")
         if not np.isfinite(poses).all():
-            raise ValueError(
+            raise PlansError(
                 f"{path}: scene {token}: the poses are not finite ({int((~np.isfinite(poses)).sum())} values)"
             )
         out[str(token)] = poses

@@ -15,6 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 from walt.eval.predictions import load_predictions
 from walt.eval.score import TABLE_COLUMNS
 from walt.experiments import TARGETS
+from walt.navsim_agent import PlansError
 from walt.stages.plan import PLANS, build_plans
 from walt.stages.reference import (
     SCORER_VERSION,
@@ -126,7 +127,10 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
                 )
             missing = sorted(set(paths) - set(plans))
             if missing:
-                raise ValueError(f"{len(missing)} scene(s) of split {cfg.eval.split} have no plan, e.g. {missing[:3]}")
+                raise PlansError(
+                    f"{name}: {len(missing)} scene(s) of split {cfg.eval.split} have no plan, e.g. {missing[:3]}; "
+                    + _where_plans_belong(cfg, set(plans))
+                )
         rows = score_split(
             paths,
             plans,
@@ -142,6 +146,22 @@ def score_agent(cfg: DictConfig, name: str, agent, identity: dict) -> StageEntry
         atomic_write_text(work / "row.md", table_header(vs) + "\n" + _table_row(name, summary, vs) + "\n")
 
     return entry.ensure(make)
+
+
+def _where_plans_belong(cfg: DictConfig, tokens: set[str]) -> str:
+    """What to do about plans that miss scenes of the scored split: the split that holds them, if any."""
+    from walt.stages.reference import metric_cache_splits
+
+    holding = {split: len(tokens & scenes) for split, scenes in metric_cache_splits(cfg).items()}
+    best = max(holding, key=holding.get, default=None)
+    if best is not None and best != str(cfg.eval.split) and holding[best] == len(tokens):
+        return f"all {len(tokens)} plans are of split {best}: score them with eval.split={best}"
+    if best is None or holding[best] == 0:
+        return (
+            f"none of the {len(tokens)} plans is a scene of this world's splits: were they planned with other "
+            "world or scale overrides (e.g. scale=tiny)? Give those"
+        )
+    return f"plan every scene of split {cfg.eval.split} (walt-train stage=plan plan.split={cfg.eval.split})"
 
 
 def _to_tensorboard(logdir: Path, result: dict, table: str, step: int) -> None:

@@ -10,6 +10,7 @@ only what differs: how to make its data and task (``make_task``), what to monito
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -21,7 +22,15 @@ from typing import Any
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from walt.stages.store import BEST_CHECKPOINT, CHECKPOINTS, LAST_CHECKPOINT, METRICS, StageEntry, secondary_rank
+from walt.stages.store import (
+    BEST_CHECKPOINT,
+    CHECKPOINTS,
+    LAST_CHECKPOINT,
+    LOGS,
+    METRICS,
+    StageEntry,
+    secondary_rank,
+)
 from walt.utils.config import ConfigError
 from walt.utils.io import atomic_write_json
 
@@ -118,6 +127,7 @@ def fit_in_entry(
     if not trainer.is_global_zero:  # DDP ranks > 0 started by the launcher stop here
         return None
     seconds = time.perf_counter() - started
+    record_logs(work, trainer)
     kept = trainer.checkpoint_callback.best_model_path if monitor else (last if last.is_file() else resume)
     final = type(task).load_from_checkpoint(kept, map_location="cpu")
     return Fitted(trainer, datamodule, final, seconds, work)
@@ -167,10 +177,46 @@ def write_metrics(fitted: Fitted, epochs: int, **stage_metrics) -> dict:
     return result
 
 
-def ensure_built(entry: StageEntry, make: Callable[[Path], object]) -> dict:
+def ensure_built(entry: StageEntry, make: Callable[[Path], object], run_dir: Path | None = None) -> dict:
     """Build ``entry`` with ``make(work)`` unless it is complete (``StageEntry.ensure``); its ``metrics.json``
-    (``{}`` on a DDP rank other than 0, which only takes part in the fit)."""
+    (``{}`` on a DDP rank other than 0, which only takes part in the fit). ``run_dir``: this run's folder,
+    which gets links to the entry's training curves where another run trained it (``link_logs``)."""
     entry.ensure(make, collective=True)  # every DDP rank fits; rank 0 alone finalises
     if secondary_rank():
         return {}
+    if run_dir is not None:
+        link_logs(entry, run_dir)
     return entry.metrics()
+
+
+def record_logs(work: Path, trainer) -> None:
+    """Add the folder the fit's logger wrote to (TensorBoard, CSV) to ``work/logs.json``: an entry trained
+    over several runs (resumed) has its curves in each of their folders."""
+    log_dir = getattr(trainer.logger, "log_dir", None) if trainer.logger else None
+    if not log_dir:
+        return
+    path = work / LOGS
+    dirs = json.loads(path.read_text())["log_dirs"] if path.is_file() else []
+    atomic_write_json(path, {"log_dirs": [*dirs, str(Path(log_dir).resolve())]})
+
+
+def link_logs(entry: StageEntry, run_dir: Path) -> list[Path]:
+    """Symlink the training curves of ``entry`` into ``run_dir`` (``<run>/<logger dir>/<version>``, as the
+    run that trained it has them), where this run reused the entry: ``tensorboard --logdir <sweep>`` then
+    shows every run's curves. Returns the links made."""
+    path = entry.path / LOGS
+    if not path.is_file():
+        return []
+    made = []
+    for k, source in enumerate(json.loads(path.read_text())["log_dirs"]):
+        source = Path(source)
+        if not source.is_dir() or run_dir.resolve() in source.parents:
+            continue  # gone, or this run's own
+        # <run that trained it>/<tb>/<version>: the same place under this run
+        link = run_dir / source.parent.name / (source.name if k == 0 else f"{source.name}.{k}")
+        if link.exists() or link.is_symlink():
+            continue
+        link.parent.mkdir(parents=True, exist_ok=True)
+        link.symlink_to(source, target_is_directory=True)
+        made.append(link)
+    return made

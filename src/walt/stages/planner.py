@@ -155,7 +155,7 @@ def _train(cfg: DictConfig, work: Path) -> None:
 )
 def run_planner(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     entry = planner_entry(cfg.paths.store, cfg)
-    metrics = ensure_built(entry, lambda work: _train(cfg, work))
+    metrics = ensure_built(entry, lambda work: _train(cfg, work), ctx.output_dir)
     if not metrics:
         return {}
     if "val" not in metrics:

@@ -38,6 +38,16 @@ def split_metric_cache(cfg: DictConfig) -> Path:
     return Path(str(cfg.eval.metric_cache)) / str(cfg.eval.split)
 
 
+def metric_cache_splits(cfg: DictConfig) -> dict[str, set[str]]:
+    """``{split: scene tokens}`` of every split that has a metric cache under ``eval.metric_cache``."""
+    from walt.eval.split import metric_cache_paths
+
+    root = Path(str(cfg.eval.metric_cache)) if has_metric_cache(cfg) else None
+    if root is None or not root.is_dir():
+        return {}
+    return {d.name: set(metric_cache_paths(d)) for d in sorted(root.iterdir()) if (d / "metadata").is_dir()}
+
+
 def has_metric_cache(cfg: DictConfig) -> bool:
     return OmegaConf.select(cfg, "eval.metric_cache") is not None
 

@@ -89,6 +89,8 @@ def collect(cfg: DictConfig, results: dict[str, dict], seconds: dict[str, float]
     if plan and "hash" in plan:
         out["plans"] = {k: plan[k] for k in ("split", "scenes", "plans", "submission", "open_loop")}
     evaluation = results.get("eval")
+    if plan and not evaluation:  # planned, not scored here (real logs: navsim's scorer replays the plans)
+        out["pdms"] = out["epdms"] = None
     if evaluation:
         agent = name if name in evaluation else next(iter(evaluation))
         scores = evaluation[agent]

@@ -42,6 +42,7 @@ PREDICTIONS = "predictions"  # <PREDICTIONS>/<split>.pkl: {scene token: (8, 3) p
 EXPORTS = {"tokenizer": "tokenizer.pt", "world_model": "encoder.pt"}  # the frozen module a stage exports
 SCENES = "scenes.csv"  # eval: one row of sub-scores per scored scene
 SUMMARY = "summary.json"  # eval: the means over the scored scenes
+LOGS = "logs.json"  # a training stage: the folders its logger wrote the curves to (walt.stages.fit.link_logs)
 
 
 RANK_VARIABLES = ("RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID")  # torchrun, Lightning's launcher, SLURM
@@ -138,9 +139,9 @@ class StageEntry:
 
         ``work`` is ``<hash>.partial/``: it keeps what an interrupted earlier build wrote
         (``restart=True`` clears it), and becomes ``self.path`` with its manifest once ``make`` returns;
-        on an exception it is left in place for the next attempt. Builds of one entry take turns
-        under an exclusive lock (a waiting run says which process holds it), and a run that waited
-        while another built the entry reuses that entry.
+        on an exception it is left in place for the next attempt (removed if ``make`` wrote nothing).
+        Builds of one entry take turns under an exclusive lock (a waiting run says which process holds
+        it), and a run that waited while another built the entry reuses that entry.
 
         In a DDP job only global rank 0 builds and finalises. A ``collective`` build (a training stage's
         fit, in which every rank takes part) is joined by this job's other ranks once rank 0 has taken
@@ -166,7 +167,13 @@ class StageEntry:
             if collective:
                 atomic_write_json(rank0, job_identity())
             started = time.time()
-            make(self.partial_path)
+            try:
+                make(self.partial_path)
+            except BaseException:
+                rank0.unlink(missing_ok=True)
+                with contextlib.suppress(OSError):  # nothing to resume from: leave no folder behind
+                    self.partial_path.rmdir()
+                raise
             rank0.unlink(missing_ok=True)
             atomic_write_json(
                 self.partial_path / MANIFEST,

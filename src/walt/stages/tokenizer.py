@@ -134,18 +134,21 @@ def _train(cfg: DictConfig, work: Path) -> None:
 )
 def run_tokenizer(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     entry = tokenizer_entry(cfg.paths.store, cfg)
-    metrics = ensure_built(entry, lambda work: _train(cfg, work))
+    metrics = ensure_built(entry, lambda work: _train(cfg, work), ctx.output_dir)
     if not metrics:
         return {}
     m = metrics["metrics"]
-    log.info(
-        "tokenizer %s (%s): val ADE %.3f m, FDE %.3f m, heading %.2f deg",
-        entry.hash,
-        metrics["objective"],
-        m.get("val/ade", float("nan")),
-        m.get("val/fde", float("nan")),
-        m.get("val/heading_deg", float("nan")),
-    )
+    if "val/ade" in m:
+        log.info(
+            "tokenizer %s (%s): val ADE %.3f m, FDE %.3f m, heading %.2f deg",
+            entry.hash,
+            metrics["objective"],
+            m["val/ade"],
+            m["val/fde"],
+            m["val/heading_deg"],
+        )
+    else:
+        log.info("tokenizer %s (%s) trained (no val split configured)", entry.hash, metrics["objective"])
     return {
         "path": str(entry.path),
         "hash": entry.hash,

@@ -107,5 +107,6 @@ def run_world(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     if world.preview:
         split = next(s for s in ("val", "test", "train") if summary["splits"][s]["logs"])
         previews = [str(p) for p in render_world(entry.path, ctx.output_dir / "preview", world.preview, split)]
-        log.info("previews in %s", ctx.output_dir / "preview")
+        fewer = f" (one per log: split {split} has {len(previews)} logs)" if len(previews) < world.preview else ""
+        log.info("%d previews in %s%s", len(previews), ctx.output_dir / "preview", fewer)
     return {"path": str(entry.path), "hash": entry.hash, "seconds": summary["seconds"], "previews": previews}

@@ -157,7 +157,7 @@ def run_world_model(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
         raise ValueError(f"world_model.kind={cfg.world_model.kind}: an external world model is not trained here")
     bev_dir = ensure_bev(cfg, ctx)
     entry = world_model_entry(cfg.paths.store, cfg)
-    metrics = ensure_built(entry, lambda work: _train(cfg, bev_dir, work))
+    metrics = ensure_built(entry, lambda work: _train(cfg, bev_dir, work), ctx.output_dir)
     if not metrics:
         return {}
     log.info("world model %s: best val loss %.4f", entry.hash, metrics["best_val_loss"])

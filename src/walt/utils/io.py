@@ -16,12 +16,15 @@ from typing import Any, BinaryIO
 def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[BinaryIO]:
     """Open a temporary file beside ``path``; on success fsync it and rename it onto ``path``.
 
-    An exception (or a killed process) leaves ``path`` untouched and removes the temporary file.
+    An exception (or a killed process) leaves ``path`` untouched and removes the temporary file. The file
+    gets the mode ``open`` would give it (0666 less the umask), not ``mkstemp``'s private 0600: a store
+    shared by a group stays readable to it.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
@@ -31,6 +34,18 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[BinaryIO]
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def current_umask() -> int:
+    """The process's umask: from ``/proc/self/status`` where Linux has it, which changes nothing (setting the
+    umask to read it back would, for a moment, for every thread)."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
