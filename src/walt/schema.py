@@ -288,7 +288,7 @@ TRAINING_KEYS = (
 )
 NOT_IN_KEY = (
     "it changes what a stage trains but is not part of the stage's key (epochs are <stage>.train.epochs; "
-    "trial runs of one batch belong to a debug preset that writes no store entry)"
+    "trial runs of one batch or a few batches: debug=fdr|limit|overfit, whose entries are keyed apart)"
 )
 
 
@@ -312,6 +312,14 @@ class Trainer:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Debug:
+    """``conf/debug/``: a debug preset, its trainer settings keyed by every training stage."""
+
+    name: str
+    trainer: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
 class TrainRoot:
     """``conf/train.yaml`` (walt-train, walt-cache). ``hydra``, ``logger`` and ``callbacks`` are Hydra's and
     Lightning's own (any ``_target_`` of the user's), not checked here."""
@@ -320,6 +328,9 @@ class TrainRoot:
     experiment_name: str | None = None
     seed: int = count(0, least=0)
     checkpoint_every_n_steps: int = nonneg(0)
+    ckpt_path: str | None = None
+    optimized_metric: str | None = None
+    debug: Debug | None = None
     paths: Paths
     world: EmbeddedWorld | NavsimWorld
     world_model: EmbeddedWorldModel | ExternalWorldModel

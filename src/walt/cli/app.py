@@ -17,6 +17,7 @@ import sys
 import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -28,7 +29,7 @@ SCHEMA_MATCHING = r"\s*'hydra/launcher/submitit_(local|slurm)' is validated agai
 warnings.filterwarnings("ignore", message=SCHEMA_MATCHING, category=UserWarning)
 
 
-def hydra_command(config_name: str, app: str, body: Callable[[DictConfig], None]) -> Callable[[], None]:
+def hydra_command(config_name: str, app: str, body: Callable[[DictConfig], Any]) -> Callable[[], None]:
     """The console entry point of ``app``: compose ``config_name`` (``conf/``) with the command line's
     overrides and run ``body`` on it, a user's error ending in one line on stderr and exit code 2."""
     import hydra
@@ -38,10 +39,10 @@ def hydra_command(config_name: str, app: str, body: Callable[[DictConfig], None]
     user_full_error = os.environ.get(FULL_ERROR)
 
     @hydra.main(version_base="1.3", config_path=config_dir(), config_name=config_name)
-    def task(cfg: DictConfig) -> None:
+    def task(cfg: DictConfig) -> Any:
         _restore(user_full_error)  # composed: from here on Hydra reports errors as the user asked
         with one_line_errors(app):
-            body(cfg)
+            return body(cfg)  # what a sweeper optimises (walt-train: optimized_metric)
 
     def main() -> None:
         from hydra.errors import ConfigCompositionException

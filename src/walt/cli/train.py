@@ -143,7 +143,25 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         atomic_write_json(output_dir / "results.json", results)
         log.info("results: %s", output_dir / "results.json")
         _headline(cfg, results, output_dir)
+        if metric := OmegaConf.select(cfg, "optimized_metric"):
+            return optimized_value(results, str(metric))
+    elif OmegaConf.select(cfg, "optimized_metric"):
+        raise ConfigError(f"optimized_metric={cfg.optimized_metric}: stage={cfg.stage} writes no results.json")
     return ctx.results
+
+
+def optimized_value(results: dict, metric: str) -> float:
+    """The number ``metric`` (a dotted key) names in a run's ``results.json``, for a sweeper to optimise."""
+    value: Any = results
+    for part in metric.split("."):
+        if not isinstance(value, dict) or part not in value:
+            have = ", ".join(sorted(k for k, v in results.items() if isinstance(v, dict | float | int)))
+            raise ConfigError(f"optimized_metric={metric}: results.json has no {part!r} there (its keys: {have})")
+        value = value[part]
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        raise ConfigError(f"optimized_metric={metric}: {value!r} is not a number")
+    log.info("optimized_metric %s = %s", metric, value)
+    return float(value)
 
 
 main = hydra_command("train", "walt-train", run)

@@ -54,9 +54,16 @@ def _agent(cfg: DictConfig) -> tuple[str, dict[str, np.ndarray] | str, dict]:
         path = Path(cfg.eval.predictions)
         digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
         return path.stem, load_predictions(path), {"predictions": digest}
-    from walt.stages.plan import plan_entry
+    from walt.stages.checkpoint import checkpoint_sha256, given_checkpoint, plans_with_checkpoint
+    from walt.stages.plan import PLANS, build_plans, plan_entry
     from walt.stages.planner import planner_entry
 
+    if plans_with_checkpoint(cfg):  # ckpt_path: a planner checkpoint's plans of eval.split
+        path = given_checkpoint(cfg)
+        planned = build_plans(cfg, str(cfg.eval.split))
+        identity = {"planner_checkpoint": checkpoint_sha256(path), "plan": planned.hash}
+        name = OmegaConf.select(cfg, "experiment_name") or "planner"
+        return f"{name}_{path.stem}", load_predictions(planned.file(PLANS)), identity
     entry = planner_entry(cfg.paths.store, cfg)
     identity = {"planner": entry.hash, "plan": plan_entry(cfg, str(cfg.eval.split)).hash}  # plan.noise included
     return OmegaConf.select(cfg, "experiment_name") or "planner", entry, identity

@@ -47,6 +47,7 @@ class Fitted:
     task: Any
     seconds: float
     work: Path
+    debug: dict | None = None  # the debug preset it trained under (conf/debug/), recorded in metrics.json
 
 
 MakeTask = Callable[[], tuple[Any, Any]]  # () -> (datamodule, task), called after seeding
@@ -106,10 +107,12 @@ def fit_in_entry(
     if compile:
         task.compile_networks()
     logger_cfg = OmegaConf.select(cfg, "logger")
-    logger = instantiate(logger_cfg, version=name) if logger_cfg else False
+    logger = instantiate(logger_cfg, **{run_name_argument(logger_cfg): name}) if logger_cfg else False
     stage_callbacks = callbacks(cfg, work, monitor)
+    debug = OmegaConf.select(cfg, "debug.trainer", default=None)  # conf/debug/: keyed (training_reads)
     trainer = instantiate(
         cfg.trainer,
+        **(OmegaConf.to_container(debug, resolve=True) if debug else {}),
         enable_checkpointing=monitor is not None,  # no checkpoint of Lightning's own beside last.ckpt
         max_epochs=int(train["epochs"]),
         check_val_every_n_epoch=int(train.get("val_every", 1)),
@@ -128,9 +131,23 @@ def fit_in_entry(
         return None
     seconds = time.perf_counter() - started
     record_logs(work, trainer)
-    kept = trainer.checkpoint_callback.best_model_path if monitor else (last if last.is_file() else resume)
+    best = trainer.checkpoint_callback.best_model_path if monitor else None  # none after a debug fast_dev_run
+    kept = best or (last if last.is_file() else resume)
     final = type(task).load_from_checkpoint(kept, map_location="cpu")
-    return Fitted(trainer, datamodule, final, seconds, work)
+    debug_cfg = OmegaConf.select(cfg, "debug", default=None)
+    debug_record = OmegaConf.to_container(debug_cfg, resolve=True) if debug_cfg is not None else None
+    return Fitted(trainer, datamodule, final, seconds, work, debug_record)
+
+
+# what a logger calls the run of one stage, where it is not `version` (TensorBoard's and CSV's sub-folder):
+# a wandb run's `version` is its id, which must be unique, while its name need not be
+RUN_NAMES = {"WandbLogger": "name", "MLFlowLogger": "run_name"}
+
+
+def run_name_argument(logger_cfg) -> str:
+    """The argument of the configured logger class that names a stage's run (``version`` unless ``RUN_NAMES``)."""
+    target = str(OmegaConf.select(logger_cfg, "_target_", default=""))
+    return RUN_NAMES.get(target.rsplit(".", 1)[-1], "version")
 
 
 def _position(checkpoint: Path) -> str:
@@ -167,6 +184,7 @@ def write_metrics(fitted: Fitted, epochs: int, **stage_metrics) -> dict:
         raise NonFiniteError(f"{fitted.work}: non-finite metrics {', '.join(bad[:5])}; the entry is not finalised")
     n_train = len(fitted.datamodule.dataset("train"))
     result = {
+        **({"debug": fitted.debug} if fitted.debug is not None else {}),
         "epochs": int(epochs),
         "train_seconds": round(fitted.seconds, 1),
         "train_scenes": n_train,

@@ -60,6 +60,15 @@ class Reads:
 
 
 TRAINING = ("trainer", "callbacks")  # what every training stage also reads: a callback may change what it trains
+
+
+def training_reads(cfg: DictConfig) -> tuple[str, ...]:
+    """``TRAINING``, and the ``debug`` preset where one is chosen (``conf/debug/``): its trainer settings
+    (one batch, a few batches, overfitting, a profiler) change what is trained, so its entries get keys
+    of their own, never reused by a normal run (a run without ``debug`` keys exactly as before)."""
+    return (*TRAINING, "debug") if OmegaConf.select(cfg, "debug", default=None) is not None else TRAINING
+
+
 # Lightning's callbacks that only watch a fit (which epoch a stage keeps is its own rule, not the checkpoint
 # callback's); a callback class of one's own says so with ``observes_only = True``
 OBSERVERS = frozenset(

@@ -17,6 +17,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import TARGETS
+from walt.stages.checkpoint import checkpoint_sha256, given_checkpoint, load_planner, plans_with_checkpoint
 from walt.stages.data import NOT_SCENES, only_splits
 from walt.stages.keys import Reads, keyed
 from walt.stages.registry import StageContext, register_stage
@@ -51,7 +52,11 @@ def plan_entry(cfg: DictConfig, split: str) -> StageEntry:
         "scenes": OmegaConf.to_container(_split_config(cfg, split), resolve=True) | scenes,
         "noise": str(cfg.plan.noise),
     }
-    inputs = {"planner": planner_entry(cfg.paths.store, cfg).hash} | token_inputs(cfg, (split,))
+    if plans_with_checkpoint(cfg):  # ckpt_path: the planner is that file
+        planner = {"planner_checkpoint": checkpoint_sha256(given_checkpoint(cfg))}
+    else:
+        planner = {"planner": planner_entry(cfg.paths.store, cfg).hash}
+    inputs = planner | token_inputs(cfg, (split,))
     return StageStore(cfg.paths.store).entry("plan", key, inputs)
 
 
@@ -69,10 +74,15 @@ def build_plans(cfg: DictConfig, split: str) -> StageEntry:
     entry = plan_entry(cfg, split)
     if entry.is_complete():
         return entry
-    ckpt = planner_entry(cfg.paths.store, cfg).checkpoint
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"{ckpt}: the planner of this experiment is not trained; run walt-train stage=planner")
-    task = load_task(ckpt, map_location="cpu")
+    if plans_with_checkpoint(cfg):
+        task = load_planner(given_checkpoint(cfg))
+    else:
+        ckpt = planner_entry(cfg.paths.store, cfg).checkpoint
+        if not ckpt.is_file():
+            raise FileNotFoundError(
+                f"{ckpt}: the planner of this experiment is not trained; run walt-train stage=planner"
+            )
+        task = load_task(ckpt, map_location="cpu")
     datamodule = instantiate(cfg.data, splits=only_splits(cfg, split))
     datamodule.setup()
     dataset = datamodule.dataset(split)

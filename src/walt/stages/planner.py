@@ -10,9 +10,10 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from walt.experiments import EXPERIMENTS, TARGETS
+from walt.stages.checkpoint import checkpoint_sha256, fine_tunes, given_checkpoint, initialise_from
 from walt.stages.data import TRAINING_SPLITS, training_data_unread, training_datamodule
 from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
-from walt.stages.keys import TRAINING, Reads, keyed, observing_callbacks
+from walt.stages.keys import Reads, keyed, observing_callbacks, training_reads
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import PREDICTIONS, StageEntry, StageStore
 from walt.stages.tokenizer import tokenizer_entry
@@ -42,7 +43,7 @@ def planner_tokenizer(cfg: DictConfig) -> StageEntry | None:
 def planner_reads(cfg: DictConfig) -> Reads:
     """Stage 2 reads the seed, its own section, the trainer and the data, tokens included."""
     unread = training_data_unread(cfg, tokens=True) + observing_callbacks(cfg)
-    return Reads(("seed", "planner", *TRAINING, "data"), unread)
+    return Reads(("seed", "planner", *training_reads(cfg), "data"), unread)
 
 
 def planner_key(cfg: DictConfig) -> tuple[dict, dict]:
@@ -56,6 +57,8 @@ def planner_key(cfg: DictConfig) -> tuple[dict, dict]:
     tok = planner_tokenizer(cfg)
     if tok is not None:
         inputs["tokenizer"] = tok.hash
+    if fine_tunes(cfg):  # ckpt_path: the planner starts from that file's weights
+        inputs["init"] = checkpoint_sha256(given_checkpoint(cfg))
     return keyed(cfg, planner_reads(cfg)), inputs
 
 
@@ -105,6 +108,8 @@ def _train(cfg: DictConfig, work: Path) -> None:
         task = build_planner(cfg, source.token_shape[-1], source.grid, tok_spec)
         if tok_path is not None:
             task.load_stage1(tok_path)
+        if fine_tunes(cfg):
+            initialise_from(task, given_checkpoint(cfg))
         return datamodule, task
 
     name = f"planner_{OmegaConf.select(cfg, 'experiment_name') or p.target}"

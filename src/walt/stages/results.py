@@ -107,6 +107,9 @@ def collect(cfg: DictConfig, results: dict[str, dict], seconds: dict[str, float]
             for b, s in evaluation.items()
             if b != agent
         }
+    from walt.stages.checkpoint import checkpoint_record
+
+    out["checkpoint"] = checkpoint_record(cfg)  # ckpt_path: the file, its sha256, what the run did with it
     out["config"] = OmegaConf.to_container(cfg, resolve=True)
     out["packages"] = _versions()
     return out

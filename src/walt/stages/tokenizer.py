@@ -11,7 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 from walt.models.terms import reads_tokens
 from walt.stages.data import TRAINING_SPLITS, training_data_unread, training_datamodule
 from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
-from walt.stages.keys import TRAINING, Reads, keyed, observing_callbacks
+from walt.stages.keys import Reads, keyed, observing_callbacks, training_reads
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
 from walt.stages.tokens import token_inputs
@@ -35,7 +35,7 @@ def tokenizer_reads_tokens(cfg: DictConfig) -> bool:
 def tokenizer_reads(cfg: DictConfig) -> Reads:
     """Stage 1 reads the seed, its own section, the trainer and the data (the tokens only if a term needs them)."""
     unread = training_data_unread(cfg, tokenizer_reads_tokens(cfg)) + observing_callbacks(cfg)
-    return Reads(("seed", "tokenizer", *TRAINING, "data"), unread)
+    return Reads(("seed", "tokenizer", *training_reads(cfg), "data"), unread)
 
 
 def tokenizer_key(cfg: DictConfig) -> tuple[dict, dict]:

@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from walt.stages.fit import ensure_built, fit_in_entry, write_metrics
-from walt.stages.keys import TRAINING, Reads, keyed, observing_callbacks
+from walt.stages.keys import Reads, keyed, observing_callbacks, training_reads
 from walt.stages.registry import StageContext, register_stage
 from walt.stages.store import EXPORTS, StageEntry, StageStore
 from walt.stages.world import world_entry
@@ -36,7 +36,7 @@ def bev_entry(store_root: str, cfg: DictConfig) -> StageEntry:
 
 def world_model_reads(cfg: DictConfig) -> Reads:
     """Its own section (``world_model.seed`` included), the trainer and the callbacks that change training."""
-    return Reads(("world_model", *TRAINING), observing_callbacks(cfg))
+    return Reads(("world_model", *training_reads(cfg)), observing_callbacks(cfg))
 
 
 def world_model_entry(store_root: str, cfg: DictConfig) -> StageEntry:
@@ -133,10 +133,13 @@ def _train(cfg: DictConfig, bev_dir: Path, work: Path) -> None:
     )
 
 
-def _best_score(ckpt) -> float:
-    """The monitored value of the best checkpoint (a spawned DDP run brings back only its path)."""
+def _best_score(ckpt) -> float | None:
+    """The monitored value of the best checkpoint (a spawned DDP run brings back only its path); ``None``
+    where no checkpoint was kept (a debug fast_dev_run, which validates without checkpointing)."""
     import torch
 
+    if ckpt.best_model_score is None and not ckpt.best_model_path:
+        return None
     if ckpt.best_model_score is not None:
         return float(ckpt.best_model_score)
     state = torch.load(ckpt.best_model_path, map_location="cpu", weights_only=False)["callbacks"]
@@ -160,5 +163,6 @@ def run_world_model(cfg: DictConfig, ctx: StageContext) -> dict[str, Any]:
     metrics = ensure_built(entry, lambda work: _train(cfg, bev_dir, work), ctx.output_dir)
     if not metrics:
         return {}
-    log.info("world model %s: best val loss %.4f", entry.hash, metrics["best_val_loss"])
+    best = metrics["best_val_loss"]
+    log.info("world model %s: best val loss %s", entry.hash, "none kept (debug)" if best is None else f"{best:.4f}")
     return {"path": str(entry.path), "hash": entry.hash, **{k: metrics[k] for k in ("best_val_loss", "parameters")}}
