@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -33,15 +34,29 @@ def _run(cwd: Path, app: str, *args: str, env: dict | None = None, timeout: int 
     )
 
 
+UPSTREAM = ("world", "data", "index", "bev", "world_model", "tokens", "reference")  # copied, never changed
+
+
+@pytest.fixture(scope="module")
+def root(pipeline, tmp_path_factory) -> Path:
+    """A folder whose store holds copies of the tiny pipeline's upstream entries: these tests add planners,
+    fine-tuned and debug entries that the shared store's other tests must not see."""
+    source, _ = pipeline
+    root = tmp_path_factory.mktemp("conventions")
+    for stage in UPSTREAM:
+        if (source / "walt-outputs" / "store" / stage).exists():
+            shutil.copytree(source / "walt-outputs" / "store" / stage, root / "walt-outputs" / "store" / stage)
+    return root
+
+
 def _ok(out: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
     assert out.returncode == 0, out.stderr[-3000:]
     return out
 
 
 @pytest.fixture(scope="module")
-def raw_run(pipeline, tmp_path_factory) -> Path:
+def raw_run(root, tmp_path_factory) -> Path:
     """experiment=raw through the whole chain: its run folder (results.json, stages.json)."""
-    root, _ = pipeline
     run_dir = tmp_path_factory.mktemp("raw")
     _ok(_run(root, "walt-train", "experiment=raw", f"hydra.run.dir={run_dir}"))
     return run_dir
@@ -51,8 +66,7 @@ def _stages(run_dir: Path) -> dict:
     return json.loads((run_dir / "stages.json").read_text())["stages"]
 
 
-def test_walt_eval_with_ckpt_path_scores_that_planner_and_names_it(pipeline, raw_run, tmp_path):
-    root, _ = pipeline
+def test_walt_eval_with_ckpt_path_scores_that_planner_and_names_it(root, raw_run, tmp_path):
     ckpt = Path(_stages(raw_run)["planner"]["path"]) / "checkpoints" / "last.ckpt"
     _ok(_run(root, "walt-eval", f"ckpt_path={ckpt}", f"hydra.run.dir={tmp_path}"))
     given, trained = (json.loads((d / "results.json").read_text()) for d in (tmp_path, raw_run))
@@ -61,9 +75,8 @@ def test_walt_eval_with_ckpt_path_scores_that_planner_and_names_it(pipeline, raw
     assert len(given["checkpoint"]["sha256"]) == 64 and trained["checkpoint"] is None
 
 
-def test_ckpt_path_fine_tunes_a_planner_from_the_checkpoints_weights(pipeline, raw_run, tmp_path):
+def test_ckpt_path_fine_tunes_a_planner_from_the_checkpoints_weights(root, raw_run, tmp_path):
     """At a learning rate of 1e-30 fine-tuning moves nothing: the new entry holds the checkpoint's network."""
-    root, _ = pipeline
     trained = Path(_stages(raw_run)["planner"]["path"])
     ckpt = trained / "checkpoints" / "last.ckpt"
     args = ["experiment=raw", "stage=planner", f"ckpt_path={ckpt}", "planner.optim.lr=1e-30", "planner.train.epochs=1"]
@@ -77,8 +90,7 @@ def test_ckpt_path_fine_tunes_a_planner_from_the_checkpoints_weights(pipeline, r
     assert json.loads((tmp_path / "results.json").read_text())["checkpoint"]["use"] == "fine-tuned from"
 
 
-def test_ckpt_path_of_another_task_or_no_file_is_one_line(pipeline, tmp_path):
-    root, _ = pipeline
+def test_ckpt_path_of_another_task_or_no_file_is_one_line(root, tmp_path):
     world_model = next((root / "walt-outputs" / "store" / "world_model").glob("*/checkpoints/*.ckpt"))
     for path, says in ((world_model, "not a Stage 2 planner's"), (tmp_path / "none.ckpt", "no such file")):
         out = _run(root, "walt-eval", f"ckpt_path={path}", f"hydra.run.dir={tmp_path}")
@@ -86,11 +98,10 @@ def test_ckpt_path_of_another_task_or_no_file_is_one_line(pipeline, tmp_path):
         assert out.returncode == 2 and len(lines) == 1 and says in lines[0], out.stderr[-2000:]
 
 
-def test_debug_fdr_runs_the_chain_on_one_batch_into_entries_a_normal_run_never_reuses(pipeline, tmp_path):
+def test_debug_fdr_runs_the_chain_on_one_batch_into_entries_a_normal_run_never_reuses(root, tmp_path):
     """`+trainer.fast_dev_run=true` is refused (its entry would pass for a finished one); `debug=fdr` trains
     one batch per stage into entries keyed and marked as debug, and the normal run of the same seed trains
     its own tokenizer for its epochs."""
-    root, _ = pipeline
     _ok(_run(root, "walt-train", "experiment=walt", "debug=fdr", "seed=6", f"hydra.run.dir={tmp_path / 'fdr'}"))
     debug = _stages(tmp_path / "fdr")
     for stage in ("world_model", "tokenizer", "planner"):
@@ -107,11 +118,11 @@ def test_debug_fdr_runs_the_chain_on_one_batch_into_entries_a_normal_run_never_r
 
 
 @pytest.mark.parametrize("logger", ["wandb", "mlflow"])
-def test_logger_wandb_and_mlflow_write_their_runs_offline(pipeline, tmp_path, logger):
+def test_logger_wandb_and_mlflow_write_their_runs_offline(root, tmp_path, logger):
     pytest.importorskip(logger, reason=f"the {logger} extra (pip install walt[{logger}])")
-    root, _ = pipeline
     env = {"WANDB_MODE": "offline", "WANDB_SILENT": "true", "WANDB_DIR": str(tmp_path)}
-    args = ["experiment=raw", "stage=planner", "seed=8", "planner.train.epochs=1", f"logger={logger}"]
+    seed = {"wandb": 8, "mlflow": 9}[logger]  # each logger's own planner: a reused entry would log nothing
+    args = ["experiment=raw", "stage=planner", f"seed={seed}", "planner.train.epochs=1", f"logger={logger}"]
     _ok(_run(root, "walt-train", *args, f"hydra.run.dir={tmp_path / 'run'}", env=env))
     if logger == "wandb":
         (run,) = list((tmp_path / "run" / "wandb").glob("offline-run-*"))
@@ -124,9 +135,8 @@ def test_logger_wandb_and_mlflow_write_their_runs_offline(pipeline, tmp_path, lo
         assert run.info.run_name == "planner_raw" and any(k.startswith("train/") for k in run.data.metrics)
 
 
-def test_hparams_search_returns_the_metric_the_optuna_sweeper_minimises(pipeline, tmp_path):
+def test_hparams_search_returns_the_metric_the_optuna_sweeper_minimises(root, tmp_path):
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the sweep extra (pip install walt[sweep])")
-    root, _ = pipeline
     args = ["hparams_search=optuna", "experiment=raw", "hydra.sweeper.n_trials=2", "planner.train.epochs=1"]
     _ok(_run(root, "walt-train", *args, f"hydra.sweep.dir={tmp_path}", timeout=900))
     trials = [json.loads(p.read_text()) for p in tmp_path.glob("*/results.json")]

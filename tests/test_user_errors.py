@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -36,10 +37,25 @@ def _one_line(out: subprocess.CompletedProcess, *says: str) -> str:
     return lines[0]
 
 
+UPSTREAM = ("world", "data", "index", "bev", "world_model", "tokens", "reference")  # copied, never changed
+
+
 @pytest.fixture(scope="module")
-def test_plans(pipeline, tmp_path_factory) -> Path:
+def own_root(pipeline, tmp_path_factory) -> Path:
+    """A folder whose store holds copies of the tiny pipeline's upstream entries (these tests add planners
+    that the shared store's other tests must not see)."""
+    source, _ = pipeline
+    root = tmp_path_factory.mktemp("errors")
+    for stage in UPSTREAM:
+        if (source / "walt-outputs" / "store" / stage).exists():
+            shutil.copytree(source / "walt-outputs" / "store" / stage, root / "walt-outputs" / "store" / stage)
+    return root
+
+
+@pytest.fixture(scope="module")
+def test_plans(own_root, tmp_path_factory) -> Path:
     """Plans of the tiny world's test split, by the raw planner (``walt-train experiment=raw``)."""
-    root, _ = pipeline
+    root = own_root
     run_dir = tmp_path_factory.mktemp("raw_run")
     out = _run(root, "walt-train", "experiment=raw", "scale=tiny", *QUIET, f"hydra.run.dir={run_dir}", timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -53,8 +69,8 @@ def test_a_plans_file_of_the_wrong_shape_is_named_in_one_line(pipeline, tmp_path
     _one_line(_run(root, "walt-eval", f"predictions={bad}", "scale=tiny", *QUIET), str(bad), "(2, 8, 3)")
 
 
-def test_plans_of_another_split_or_another_world_say_which_overrides_to_give(pipeline, test_plans):
-    root, _ = pipeline
+def test_plans_of_another_split_or_another_world_say_which_overrides_to_give(own_root, test_plans):
+    root = own_root
     plans = test_plans
     out = _run(root, "walt-eval", f"predictions={plans}", "eval.split=val", "scale=tiny", *QUIET)
     _one_line(out, "of split val have no plan", "all 30 plans are of split test: score them with eval.split=test")
@@ -116,10 +132,10 @@ def test_store_files_honour_the_umask(tmp_path):
     assert (tmp_path / "metrics.json").stat().st_mode & 0o777 == 0o640  # group-readable, not mkstemp's 0600
 
 
-def test_a_run_that_reuses_a_trained_entry_links_its_curves_and_prints_lightnings_lines_once(pipeline, tmp_path):
+def test_a_run_that_reuses_a_trained_entry_links_its_curves_and_prints_lightnings_lines_once(own_root, tmp_path):
     """Two runs of one planner: the first trains it (its TensorBoard curves in its folder), the second
     reuses the entry and gets a link to those curves, so TensorBoard over both folders shows them twice."""
-    root, _ = pipeline
+    root = own_root
     args = ["experiment=raw", "stage=planner", "seed=5", "scale=tiny", "planner.train.epochs=1", *QUIET]
     first = _run(root, "walt-train", *args, f"hydra.run.dir={tmp_path / 'first'}")
     assert first.returncode == 0, first.stderr[-3000:]
