@@ -147,3 +147,25 @@ def test_a_run_that_reuses_a_trained_entry_links_its_curves_and_prints_lightning
     assert link.is_symlink() and link.resolve() == trained.resolve()
     entry = json.loads((tmp_path / "again" / "stages.json").read_text())["stages"]["planner"]["path"]
     assert json.loads((Path(entry) / "logs.json").read_text())["log_dirs"] == [str(trained.resolve())]
+
+
+def test_an_external_world_model_without_its_store_is_named_before_any_stage_runs(tmp_path):
+    out = _run(tmp_path, "walt-train", "world_model=external", "stage=tokens", "scale=tiny", *QUIET)
+    _one_line(out, "world_model.store: no value (???): give one")
+    assert not (tmp_path / "walt-outputs" / "store").exists()
+
+
+def test_plans_without_scores_on_the_embedded_world_say_which_stage_scores_them(own_root, test_plans, tmp_path):
+    out = _run(
+        own_root, "walt-train", "experiment=raw", "stage=plan", "scale=tiny", *QUIET, f"hydra.run.dir={tmp_path}"
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "not scored by stage=plan: stage=eval (or stage=all) scores these plans" in out.stdout
+    assert "real logs" not in out.stdout and json.loads((tmp_path / "results.json").read_text())["pdms"] is None
+
+
+def test_fewer_previews_than_asked_say_why(own_root, tmp_path):
+    out = _run(own_root, "walt-synth", "preview=8", "scale=tiny", "world.progress=false", f"hydra.run.dir={tmp_path}")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "6 previews in" in out.stdout and "(one per log: split val has 6 logs)" in out.stdout
+    assert len(list((tmp_path / "preview").glob("*.png"))) == 6
