@@ -20,7 +20,7 @@ seeds=${SEEDS:-0,1,2}
 steps=${STEPS:-peak settings}
 peaks=${PEAKS:-3e-4,1e-3,3e-3}
 warmup=${WARMUP:-200}      # linear warm-up steps of the cosine schedule (ours: about 7% of the 2,790 steps)
-ema=${EMA:-0.999}          # the EMA's decay per step (ours; Lightning's default)
+ema=${EMA:-0.999}          # the EMA's decay per step (ours; Lightning's default); EMA=0.99: folders *_ema_0.99
 settings=${SETTINGS:-paper paper_ema cosine cosine_ema}
 logs=${WALT_HOME:-walt-outputs}/logs/stage1_convergence
 quiet="world.progress=false world_model.progress=false data.progress=false trainer.enable_progress_bar=false"
@@ -37,7 +37,8 @@ has peak && sweep peak seed=0 $cosine tokenizer.optim.lr=$peaks
 if has settings; then
   peak=${PEAK:?set PEAK to the peak the criterion chose from step 1 (stage1_convergence.py)}
   if runs paper; then sweep paper seed=$seeds tokenizer/optim=paper; fi
-  if runs paper_ema; then sweep paper_ema seed=$seeds tokenizer/optim=paper tokenizer.ema_decay=$ema; fi
+  tag=$([[ $ema == 0.999 ]] && echo "" || echo "_$ema")   # another decay: a sweep folder of its own
+  if runs paper_ema; then sweep paper_ema$tag seed=$seeds tokenizer/optim=paper tokenizer.ema_decay=$ema; fi
   if runs cosine; then sweep cosine seed=$seeds $cosine tokenizer.optim.lr=$peak; fi
-  if runs cosine_ema; then sweep cosine_ema seed=$seeds $cosine tokenizer.optim.lr=$peak tokenizer.ema_decay=$ema; fi
+  if runs cosine_ema; then sweep cosine_ema$tag seed=$seeds $cosine tokenizer.optim.lr=$peak tokenizer.ema_decay=$ema; fi
 fi
