@@ -165,3 +165,23 @@ class WarnOnce(Callback):
         if not self.marker.exists():
             self.marker.write_text(f"{trainer.global_step}\n")
             os.kill(os.getpid(), getattr(signal, "SIG" + self.signal))
+
+
+# progress bars off: the overrides every command-line test passes
+QUIET = [
+    "world.progress=false",
+    "world_model.progress=false",
+    "data.progress=false",
+    "eval.progress=false",
+    "trainer.enable_progress_bar=false",
+]
+UPSTREAM = ("world", "data", "index", "bev", "world_model", "tokens", "reference")  # the entries before Stage 1
+
+
+def copy_upstream(source_root: Path, store: Path, stages: tuple[str, ...] = UPSTREAM) -> Path:
+    """Copy ``stages``' entries of ``source_root``'s store into ``store``: a store of its own whose tests can add
+    entries the shared store's tests must not see. Returns ``store``."""
+    for stage in stages:
+        if (source_root / "walt-outputs" / "store" / stage).exists():
+            shutil.copytree(source_root / "walt-outputs" / "store" / stage, store / stage)
+    return store

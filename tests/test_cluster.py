@@ -9,18 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from helpers import walt_exe
+from helpers import QUIET, copy_upstream, walt_exe
 
 pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="the sweep extra (pip install walt[sweep])")
-
-QUIET = [
-    "world.progress=false",
-    "world_model.progress=false",
-    "data.progress=false",
-    "eval.progress=false",
-    "trainer.enable_progress_bar=false",
-]
-UPSTREAM = ("world", "data", "bev", "world_model", "tokens", "reference")  # what the grid's points share
 
 
 def _sweep(root: Path, sweep: Path, *overrides: str) -> dict[tuple[str, int], dict]:
@@ -41,9 +32,7 @@ def test_submitit_local_runs_each_point_as_its_own_job_to_the_basic_launchers_sc
     the scores equal the basic launcher's."""
     root, _ = pipeline
     basic = _sweep(root, tmp_path / "basic")
-    store = tmp_path / "store"
-    for stage in UPSTREAM:
-        shutil.copytree(root / "walt-outputs" / "store" / stage, store / stage)
+    store = copy_upstream(root, tmp_path / "store")
     sweep = tmp_path / "submitit"
     launched = _sweep(root, sweep, "hydra/launcher=submitit_local", f"paths.store={store}")
     assert sorted(launched) == sorted(basic) == [("raw", 0), ("raw", 1), ("walt", 0), ("walt", 1)]
@@ -67,6 +56,18 @@ def test_popen_ddp_is_not_refused_with_a_submitit_launcher(pipeline, tmp_path):
     assert "stage data" in logs and "basic launcher" not in logs
 
 
+def _one_process(root: Path, run_dir: Path, *args: str) -> None:
+    """The reference: ``walt-train <args>`` in one process, its run folder ``run_dir``."""
+    out = subprocess.run(
+        [walt_exe("walt-train"), *args, f"hydra.run.dir={run_dir}"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+
+
 def _free_port() -> int:
     import socket
 
@@ -84,14 +85,7 @@ def test_two_nodes_on_localhost_run_the_chain_in_one_job_to_the_one_process_weig
     root, _ = pipeline
     exe = walt_exe("walt-train")
     common = ["experiment=walt", "scale=tiny", *QUIET]
-    one = subprocess.run(
-        [exe, *common, "stage=tokenizer", f"hydra.run.dir={tmp_path / 'one'}"],
-        cwd=root,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert one.returncode == 0, one.stderr[-3000:]
+    _one_process(root, tmp_path / "one", *common, "stage=tokenizer")
     store = tmp_path / "store"
     shutil.copytree(root / "walt-outputs" / "store" / "world", store / "world")  # everything else: built here
     port, torchrun = _free_port(), str(Path(exe).parent / "torchrun")
@@ -137,17 +131,8 @@ def test_a_warned_submitit_job_checkpoints_is_requeued_and_reaches_the_uninterru
 
     root, _ = pipeline
     common = ["experiment=walt", "seed=0", "stage=tokenizer", "scale=tiny", *QUIET]
-    one = subprocess.run(
-        [walt_exe("walt-train"), *common, f"hydra.run.dir={tmp_path / 'one'}"],
-        cwd=root,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert one.returncode == 0, one.stderr[-3000:]
-    store = tmp_path / "store"
-    for stage in UPSTREAM:
-        shutil.copytree(root / "walt-outputs" / "store" / stage, store / stage)
+    _one_process(root, tmp_path / "one", *common)
+    store = copy_upstream(root, tmp_path / "store")
     marker, sweep = tmp_path / "warned", tmp_path / "sweep"
     warn = f"+callbacks.warn={{_target_:helpers.WarnOnce,task:TokenizerPretraining,marker:'{marker}',batch:0}}"
     tests = str(Path(__file__).resolve().parent)

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -14,17 +13,10 @@ import pytest
 import torch
 import yaml
 
-from helpers import walt_exe
+from helpers import QUIET as HELPER_QUIET
+from helpers import copy_upstream, walt_exe
 
-QUIET = [
-    "scale=tiny",
-    "world.progress=false",
-    "world_model.progress=false",
-    "data.progress=false",
-    "eval.progress=false",
-    "plan.progress=false",
-    "trainer.enable_progress_bar=false",
-]
+QUIET = ["scale=tiny", "plan.progress=false", *HELPER_QUIET]
 
 
 def _run(cwd: Path, app: str, *args: str, env: dict | None = None, timeout: int = 600) -> subprocess.CompletedProcess:
@@ -34,18 +26,12 @@ def _run(cwd: Path, app: str, *args: str, env: dict | None = None, timeout: int 
     )
 
 
-UPSTREAM = ("world", "data", "index", "bev", "world_model", "tokens", "reference")  # copied, never changed
-
-
 @pytest.fixture(scope="module")
 def root(pipeline, tmp_path_factory) -> Path:
     """A folder whose store holds copies of the tiny pipeline's upstream entries: these tests add planners,
     fine-tuned and debug entries that the shared store's other tests must not see."""
-    source, _ = pipeline
     root = tmp_path_factory.mktemp("conventions")
-    for stage in UPSTREAM:
-        if (source / "walt-outputs" / "store" / stage).exists():
-            shutil.copytree(source / "walt-outputs" / "store" / stage, root / "walt-outputs" / "store" / stage)
+    copy_upstream(pipeline[0], root / "walt-outputs" / "store")
     return root
 
 

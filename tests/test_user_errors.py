@@ -6,22 +6,13 @@ from __future__ import annotations
 import errno
 import json
 import os
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from helpers import walt_exe
-
-QUIET = [
-    "world.progress=false",
-    "world_model.progress=false",
-    "data.progress=false",
-    "eval.progress=false",
-    "trainer.enable_progress_bar=false",
-]
+from helpers import QUIET, copy_upstream, walt_exe
 
 
 def _run(cwd: Path, app: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:
@@ -37,18 +28,12 @@ def _one_line(out: subprocess.CompletedProcess, *says: str) -> str:
     return lines[0]
 
 
-UPSTREAM = ("world", "data", "index", "bev", "world_model", "tokens", "reference")  # copied, never changed
-
-
 @pytest.fixture(scope="module")
 def own_root(pipeline, tmp_path_factory) -> Path:
     """A folder whose store holds copies of the tiny pipeline's upstream entries (these tests add planners
     that the shared store's other tests must not see)."""
-    source, _ = pipeline
     root = tmp_path_factory.mktemp("errors")
-    for stage in UPSTREAM:
-        if (source / "walt-outputs" / "store" / stage).exists():
-            shutil.copytree(source / "walt-outputs" / "store" / stage, root / "walt-outputs" / "store" / stage)
+    copy_upstream(pipeline[0], root / "walt-outputs" / "store")
     return root
 
 
