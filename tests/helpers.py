@@ -65,10 +65,11 @@ def walt_exe(name: str) -> str:
 
 
 def walt_train(root: Path, *args: str, timeout: int = 600) -> None:
-    """Run ``walt-train <args> stage=all scale=tiny`` quietly in ``root`` (its store is ``root/walt-outputs``)."""
+    """Run ``walt-train stage=all <args> scale=tiny`` quietly in ``root`` (its store is ``root/walt-outputs``);
+    a ``stage=`` in ``args`` runs that stage instead."""
     exe = walt_exe("walt-train")
     quiet = ["world.progress=false", "world_model.progress=false", "data.progress=false"]
-    cmd = [exe, *args, "stage=all", "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
+    cmd = [exe, "stage=all", *args, "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
     out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stderr[-3000:]
 

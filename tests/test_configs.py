@@ -414,6 +414,7 @@ def test_a_preset_writes_only_what_differs_from_the_component_defaults(tmp_path,
     """A value in a preset that equals the component file's would be written twice: editing the component
     would then silently do nothing at that scale. Every leaf a preset sets must exist there and differ."""
     preset = OmegaConf.to_container(OmegaConf.load(path))
+    preset.pop("defaults", None)  # a group's choice (scale=paper: tokenizer/optim=paper), not a setting
     defaults = _compose(tmp_path, [*select, "scale=default"])
     twice = []
     for key, value in _leaves(preset):

@@ -18,7 +18,7 @@ from hydra.utils import instantiate
 from walt._conf import config_dir
 from walt.experiments import EXPERIMENTS
 
-from helpers import walt_train
+from helpers import copy_upstream, walt_train
 
 EXE = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
 REPORT = shutil.which("walt-report") or str(Path(sys.executable).parent / "walt-report")
@@ -192,21 +192,17 @@ def test_an_interrupted_tokenizer_resumes_to_the_same_weights(root, tmp_path, em
 
 
 @pytest.mark.slow
-def test_two_ddp_ranks_give_the_stage_1_losses_of_one(root, tmp_path):
+def test_two_ddp_ranks_give_the_stage_1_losses_of_one(pipeline, tmp_path):
     """The same global batches and keyed draws: a 2-rank ddp_spawn tokenizer logs the 1-rank losses."""
-    walt_train(root, "experiment=walt", "stage=tokenizer")
-    other = tmp_path / "ddp"
-    for stage in ("world", "bev", "world_model", "tokens", "data"):  # share the tiny world: copy its entries
-        shutil.copytree(root / "walt-outputs" / "store" / stage, other / "walt-outputs" / "store" / stage)
-    walt_train(other, "experiment=walt", "stage=tokenizer", "trainer=ddp_cpu")
+    root, _ = pipeline  # the tiny world and its tokens
+    stores = {n: copy_upstream(root, tmp_path / n / "walt-outputs" / "store") for n in ("one", "two")}
+    walt_train(tmp_path / "one", "experiment=walt", "stage=tokenizer")
+    walt_train(tmp_path / "two", "experiment=walt", "stage=tokenizer", "trainer=ddp_cpu")
 
-    def metrics(r: Path) -> dict:
-        for entry in (r / "walt-outputs" / "store" / "tokenizer").iterdir():
-            m = json.loads((entry / "metrics.json").read_text()) if (entry / "metrics.json").is_file() else {}
-            if m.get("objective") == "walt":
-                return m["metrics"]
-        raise AssertionError("no walt tokenizer")
+    def metrics(store: Path) -> dict:  # a store of its own holds the one tokenizer its run built
+        (entry,) = (e for e in (store / "tokenizer").iterdir() if e.is_dir())
+        return json.loads((entry / "metrics.json").read_text())["metrics"]
 
-    one, two = metrics(root), metrics(other)
+    one, two = metrics(stores["one"]), metrics(stores["two"])
     for key in ("train/loss", "train/rec", "train/align", "val/rec", "val/align", "val/ade"):
         assert two[key] == pytest.approx(one[key], rel=1e-4, abs=1e-6), key

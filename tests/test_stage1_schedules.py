@@ -28,6 +28,15 @@ def test_the_papers_constant_rate_is_a_preset(tmp_path):
     assert cfg.tokenizer.optim.warmup_steps == 0 and cfg.tokenizer.ema_decay is None
 
 
+def test_the_default_is_the_criterions_choice_and_paper_scale_the_papers_constant(tmp_path):
+    """The embedded default: warm-up + cosine from 1e-3 with an EMA of 0.99 (stage1_convergence.md);
+    scale=paper: the paper's constant 1e-4 and its last weights; tiny's 14 steps: no average."""
+    optim = lambda cfg: (cfg.optim.lr, cfg.optim.schedule, cfg.optim.warmup_steps, cfg.ema_decay)  # noqa: E731
+    assert optim(_compose(tmp_path, "experiment=walt", "scale=default").tokenizer) == (1e-3, "cosine", 200, 0.99)
+    assert optim(_compose(tmp_path, "experiment=walt", "scale=paper").tokenizer) == (1e-4, "constant", 0, None)
+    assert optim(_compose(tmp_path, "experiment=ae").tokenizer) == (1e-3, "cosine", 200, None)
+
+
 @pytest.mark.parametrize(("decay", "ok"), [(0.999, True), (None, True), (1.0, False), (0.0, False)])
 def test_the_ema_decay_is_a_fraction(tmp_path, decay, ok):
     from walt.stages.preflight import ConfigError, check

@@ -1,6 +1,8 @@
 # @package _global_
 # Paper scale, for GPUs: only what differs from the component defaults. A section that exists only for
 # one choice keeps its preset beside that choice (world/scale/, world_model/scale/, planner/objective/scale/).
+defaults:
+  - override /tokenizer/optim: paper   # the paper's constant 1e-4 for 100 epochs: its converged tokenizer
 checkpoint_every_n_steps: 500   # epochs of minutes: a killed run loses at most 500 steps
 data:
   num_workers: 8

@@ -9,6 +9,7 @@ tokens:
 tokenizer:
   model: {hidden: 32, depth: 1, heads: 2}
   train: {epochs: 3, batch_size: 16}
+  ema_decay: null     # 0.99's horizon (about 100 steps) is longer than tiny's 14: the last step's weights
 planner:
   model: {hidden: 32, heads: 2, dual_blocks: 1, single_blocks: 1}
   optim: {warmup_steps: 5}

@@ -4,7 +4,8 @@ defaults:
   - _self_
   - objective: null         # ae | walt | jepa (conf/tokenizer/objective/), chosen by the experiment; raw and
                             # blind have no Stage 1
-  - optim: paper            # the optimiser and its schedule (conf/tokenizer/optim/): paper = constant 1e-4
+  - optim: warmup_cosine    # the optimiser, its schedule and the exported weights' average (conf/tokenizer/optim/):
+                            # warmup_cosine (ours, by experiments/results/stage1_convergence.md) | paper
 objective: null             # the objective's name, set by its file
 task: null                  # the LightningModule that trains it (walt.tasks), set by its file
 terms: {}                   # the objective's loss terms besides L_rec, by name: a _target_ and its settings each
@@ -24,7 +25,8 @@ rec_loss: paper             # L_rec = E ||A_hat - A||_1 per trajectory, metres a
 lambda_kinematics: 0.0      # ours, beyond the paper (0: off): + the l1 error of the reconstruction's accelerations,
                             # jerks, yaw rates and yaw accelerations (EC's signals), each in units of EC's threshold
 ema_decay: null             # ours, beyond the paper: the exported tokenizer (and its val metrics) is an exponential
-                            # moving average of the weights with this decay (Lightning's EMAWeightAveraging); null: off
+                            # moving average of the weights with this decay (Lightning's EMAWeightAveraging); null:
+                            # the last step's weights. Set by the optim preset (warmup_cosine: 0.99; paper: null)
 compile: false              # torch.compile the network: not worth it on 2 CPU cores (training_precision_cpu.md)
 train:                      # the only place for Stage 1's epochs and batch size
   epochs: 30
