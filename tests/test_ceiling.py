@@ -4,6 +4,7 @@ through stand-in tokenizers scored on the tiny world's test split."""
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,16 @@ from hydra import compose, initialize_config_dir
 from torch import nn
 
 from walt._conf import config_dir
-from walt.analysis.ceiling import HUMAN, human_plans, kinematic_errors, kinematics, latent_ceiling, round_trip
+from walt.analysis.ceiling import (
+    HUMAN,
+    CeilingResult,
+    CeilingTargets,
+    human_plans,
+    kinematic_errors,
+    kinematics,
+    latent_ceiling,
+    round_trip,
+)
 from walt.eval.split import metric_cache_paths
 from walt.models.targets import TrajectoryTarget
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer
@@ -149,3 +159,36 @@ def test_a_lossy_round_trip_is_scored_and_measured(eval_inputs):
     assert np.all(shifted.errors["speed_rms"] > 0.5)
     with pytest.raises(ValueError, match="human"):
         latent_ceiling({HUMAN: Identity()}, paths, refs)
+
+
+def test_the_targets_hold_for_an_exact_round_trip_and_fail_by_the_margins(eval_inputs):
+    paths, refs = eval_inputs
+    results = latent_ceiling({"identity": Identity(), "shifted": Shifted(3.0)}, paths, refs)
+    human, targets = results[HUMAN], CeilingTargets()
+    assert targets.check(results["identity"], human) == {"pdms": True, "ec": True, "ade": True}
+    assert targets.check(results["shifted"], human)["ade"] is False  # 3 m > 0.05 m
+    # at the margins: a PDMS exactly 0.5 points under the human's meets it, a hair more does not
+    at = CeilingResult("at", [], dict(human.summary, v1_pdms=human.summary["v1_pdms"] - 0.005), {"ade": np.zeros(1)})
+    assert targets.check(at, human)["pdms"] is True
+    at.summary["v1_pdms"] -= 1e-6
+    assert targets.check(at, human)["pdms"] is False
+    at.summary["v2_ec"] = human.summary["v2_ec"] - 0.051
+    assert targets.check(at, human)["ec"] is False
+
+
+def test_the_script_pools_an_experiments_seeds_in_its_targets_row(eval_inputs):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments" / "diagnostics"))
+    import latent_ceiling as script
+
+    paths, refs = eval_inputs
+    tokenizers = {"ae seed 0": Identity(), "ae seed 1": Shifted(3.0), "ae tokenizer.model.hidden=256": Identity()}
+    results = latent_ceiling(tokenizers, paths, refs)
+    assert script.group_of("ae seed 1") == "ae" and script.group_of("ae tokenizer.model.hidden=256 seed 2") == (
+        "ae tokenizer.model.hidden=256"
+    )
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in script.target_table(results, CeilingTargets())[2:]}
+    assert set(rows) == {"ae", "ae tokenizer.model.hidden=256"}
+    cells = rows["ae"].strip("| ").split(" | ")
+    met = [CeilingTargets().check(results[k], results[HUMAN]) for k in ("ae seed 0", "ae seed 1")]
+    assert cells[1] == "2" and cells[4] == "1.500 [0.000, 3.000]"  # ADE: 0 and 3 m
+    assert cells[5:] == [f"{sum(m[k] for m in met)}/2" for k in ("pdms", "ec", "ade")] and cells[7] == "1/2"

@@ -1,8 +1,8 @@
 """The latent ceiling: a split's human trajectories encoded and decoded by each tokenizer, scored.
 
     python experiments/diagnostics/latent_ceiling.py --tokenizer LABEL=PATH [--tokenizer LABEL=PATH ...] \
-        [--experiment NAME ...] [--split test] [--walt-home DIR] [--workers 1] \
-        [--out experiments/results/latent_ceiling.md] [key=value ...]
+        [--experiment 'NAME [key=value ...]' ...] [--seeds 0,1,2] [--split test] [--walt-home DIR] \
+        [--workers 1] [--out experiments/results/latent_ceiling.md] [key=value ...]
 
 ``PATH`` is a tokenizer export (``tokenizer.pt``) or a tokenizer store entry holding one
 (``<store>/tokenizer/<hash>``); ``LABEL=`` is optional (default: the entry's hash). ``--experiment
@@ -10,7 +10,9 @@ NAME`` adds the tokenizer that walt-train's config names for that experiment (``
 and the overrides), if it is trained. The scored scenes and their PDM-Closed references are those of
 the eval stage for ``--split`` in the store under ``--walt-home`` (default ``$WALT_HOME``, else
 ``./walt-outputs``); trailing ``key=value`` arguments are walt-train overrides (e.g. ``scale=tiny``).
-The human is scored in the same run. Logic: ``walt.analysis.ceiling``.
+The human is scored in the same run, and the targets table says, per experiment over its seeds,
+whether the round trip costs nothing (``walt.analysis.ceiling.CeilingTargets``: PDMS within 0.5 and
+EC within 5 points of the human's, ADE at most 0.05 m). Logic: ``walt.analysis.ceiling``.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from walt.analysis.ceiling import HUMAN, latent_ceiling
+from walt.analysis.ceiling import HUMAN, CeilingTargets, latent_ceiling
 from walt.eval.score import TABLE_COLUMNS
 from walt.models.tokenizer import load_tokenizer
 from walt.utils.machine import provenance
@@ -52,19 +54,26 @@ def resolve_tokenizer(spec: str) -> tuple[str, Path]:
     return label or file.parent.name, file
 
 
-def experiment_tokenizer(home: Path, split: str, name: str, overrides: list[str]) -> tuple[str, Path]:
+def experiment_tokenizer(
+    home: Path, split: str, spec: str, overrides: list[str], seed: int | None = None
+) -> tuple[str, Path]:
+    """``NAME [key=value ...]`` (at ``seed``) -> (its label, the export of the tokenizer its config names)."""
     from walt.stages.tokenizer import tokenizer_entry
 
-    cfg = compose_config(home, split, [f"experiment={name}", *overrides])
+    name, *own = spec.split()
+    seeded = [] if seed is None else [f"seed={seed}"]
+    label = spec if seed is None else f"{spec} seed {seed}"
+    cfg = compose_config(home, split, [f"experiment={name}", *overrides, *own, *seeded])
     if not cfg.tokenizer.objective:
         raise SystemExit(f"--experiment {name}: this experiment trains no tokenizer")
     entry = tokenizer_entry(cfg.paths.store, cfg)
     if not entry.export.is_file():
+        given = " ".join([f"experiment={name}", *own, *seeded])
         raise SystemExit(
-            f"--experiment {name}: its tokenizer {entry.path} is not trained (walt-train experiment={name} "
+            f"--experiment {spec}: its tokenizer {entry.path} is not trained (walt-train {given} "
             "stage=tokenizer), or pass its export with --tokenizer"
         )
-    return name, entry.export
+    return label, entry.export
 
 
 def source_note(file: Path) -> str:
@@ -108,10 +117,47 @@ def error_table(results) -> list[str]:
     return lines
 
 
+def group_of(label: str) -> str:
+    """``NAME ... seed S`` -> ``NAME ...``: the rows one experiment gives at several seeds."""
+    head, sep, seed = label.rpartition(" seed ")
+    return head if sep and seed.isdigit() else label
+
+
+def target_table(results, targets: CeilingTargets) -> list[str]:
+    """Per experiment (its seeds pooled): PDMS, EC and ADE as mean [min, max], and the seeds meeting each target."""
+    groups: dict[str, list] = {}
+    for label, r in results.items():
+        if label != HUMAN:
+            groups.setdefault(group_of(label), []).append(r)
+    human = results[HUMAN]
+    lines = [
+        "| tokenizer | seeds | PDMS | EC | ADE (m) | PDMS target | EC target | ADE target |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+
+    def spread(values, scale, digits):
+        v = [scale * x for x in values]
+        return f"{sum(v) / len(v):.{digits}f} [{min(v):.{digits}f}, {max(v):.{digits}f}]"
+
+    for name, rs in groups.items():
+        met = [targets.check(r, human) for r in rs]
+        cells = [
+            name,
+            str(len(rs)),
+            spread([r.summary["v1_pdms"] for r in rs], 100, 1),
+            spread([r.summary["v2_ec"] for r in rs], 100, 1),
+            spread([r.mean_errors["ade"] for r in rs], 1, 3),
+            *(f"{sum(m[k] for m in met)}/{len(rs)}" for k in ("pdms", "ec", "ade")),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tokenizer", action="append", default=[], metavar="[LABEL=]PATH")
-    ap.add_argument("--experiment", action="append", default=[], metavar="NAME")
+    ap.add_argument("--experiment", action="append", default=[], metavar="'NAME [key=value ...]'")
+    ap.add_argument("--seeds", default=None, help="each --experiment at these seeds (comma-separated)")
     ap.add_argument("--split", default="test")
     ap.add_argument("--walt-home", type=Path, default=Path(os.environ.get("WALT_HOME", "walt-outputs")))
     ap.add_argument("--workers", type=int, default=1, help="scorer processes (1: in this process)")
@@ -123,7 +169,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     home = args.walt_home.expanduser().resolve()
     specs = [resolve_tokenizer(s) for s in args.tokenizer]
-    specs += [experiment_tokenizer(home, args.split, n, args.overrides) for n in args.experiment]
+    seeds = [None] if args.seeds is None else [int(x) for x in args.seeds.split(",")]
+    specs += [experiment_tokenizer(home, args.split, n, args.overrides, s) for n in args.experiment for s in seeds]
     if not specs:
         ap.error("give at least one --tokenizer or --experiment")
     labels = [label for label, _ in specs]
@@ -142,6 +189,7 @@ def main(argv: list[str] | None = None) -> None:
     seconds = time.perf_counter() - started
 
     human = results[HUMAN].summary
+    targets = CeilingTargets()
     lines = [
         f"# The latent ceiling on `{args.split}`: {human['scenes']} scenes, {human['v2_ec_scenes']} with an EC pair",
         "",
@@ -171,6 +219,13 @@ def main(argv: list[str] | None = None) -> None:
         "0 for the round trip / the reverse.",
         "",
         *error_table(results),
+        "",
+        f"Targets, a round trip that costs the planner nothing: PDMS within {100 * targets.pdms_gap:g} and EC "
+        f"within {100 * targets.ec_gap:g} points of the human's ({100 * human['v1_pdms']:.1f}, "
+        f"{100 * human['v2_ec']:.1f}), ADE at most {targets.max_ade:g} m; mean [min, max] over each "
+        "tokenizer's seeds, and how many of its seeds meet each target:",
+        "",
+        *target_table(results, targets),
         "",
     ]
     text = "\n".join(lines)

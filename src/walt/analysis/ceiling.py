@@ -197,3 +197,22 @@ def latent_ceiling(
         for result in out.values():
             result.summary |= ec_transitions(result.rows, out[HUMAN].rows)
     return out
+
+
+@dataclass(frozen=True)
+class CeilingTargets:
+    """A round trip that costs the planner nothing: PDMS within ``pdms_gap`` and EC within ``ec_gap`` of
+    the human's (fractions, as the summaries hold them), and a mean ADE of at most ``max_ade`` metres."""
+
+    pdms_gap: float = 0.005
+    ec_gap: float = 0.05
+    max_ade: float = 0.05
+
+    def check(self, result: CeilingResult, human: CeilingResult) -> dict[str, bool]:
+        """{"pdms", "ec", "ade"}: whether ``result`` meets each target against ``human``'s row."""
+        s, h = result.summary, human.summary
+        return {
+            "pdms": s["v1_pdms"] >= h["v1_pdms"] - self.pdms_gap,
+            "ec": s["v2_ec"] >= h["v2_ec"] - self.ec_gap,
+            "ade": result.mean_errors["ade"] <= self.max_ade,
+        }
