@@ -24,7 +24,9 @@ ema=${EMA:-0.999}          # the EMA's decay per step (ours; Lightning's default
 settings=${SETTINGS:-paper paper_ema cosine cosine_ema}
 logs=${WALT_HOME:-walt-outputs}/logs/stage1_convergence
 quiet="world.progress=false world_model.progress=false data.progress=false trainer.enable_progress_bar=false"
-sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" stage=tokenizer experiment=ae,walt $quiet ${EXTRA:-} "$@"; }
+# Every setting starts from the paper's preset (constant 1e-4, no average) and changes only what it names,
+# so the default (tokenizer/optim=warmup_cosine, the criterion's choice) never leaks into a candidate.
+sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" stage=tokenizer experiment=ae,walt tokenizer/optim=paper $quiet ${EXTRA:-} "$@"; }
 has() { [[ " $steps " == *" $1 "* ]]; }
 runs() { [[ " $settings " == *" $1 "* ]]; }
 cosine="tokenizer.optim.schedule=cosine tokenizer.optim.warmup_steps=$warmup tokenizer.optim.floor=0.0"
@@ -36,9 +38,9 @@ has peak && sweep peak seed=0 $cosine tokenizer.optim.lr=$peaks
 #    schedule at the chosen peak, and both (PEAK: the peak step 1's criterion chose).
 if has settings; then
   peak=${PEAK:?set PEAK to the peak the criterion chose from step 1 (stage1_convergence.py)}
-  if runs paper; then sweep paper seed=$seeds tokenizer/optim=paper; fi
+  if runs paper; then sweep paper seed=$seeds; fi
   tag=$([[ $ema == 0.999 ]] && echo "" || echo "_$ema")   # another decay: a sweep folder of its own
-  if runs paper_ema; then sweep paper_ema$tag seed=$seeds tokenizer/optim=paper tokenizer.ema_decay=$ema; fi
+  if runs paper_ema; then sweep paper_ema$tag seed=$seeds tokenizer.ema_decay=$ema; fi
   if runs cosine; then sweep cosine seed=$seeds $cosine tokenizer.optim.lr=$peak; fi
   if runs cosine_ema; then sweep cosine_ema$tag seed=$seeds $cosine tokenizer.optim.lr=$peak tokenizer.ema_decay=$ema; fi
 fi
