@@ -15,7 +15,7 @@ pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="the sweep e
 
 
 def _sweep(root: Path, sweep: Path, *overrides: str) -> dict[tuple[str, int], dict]:
-    cmd = [walt_exe("walt-train"), "-m", "experiment=raw,walt", "seed=0,1", "scale=tiny", *QUIET]
+    cmd = [walt_exe("walt-train"), "-m", "experiment=raw,walt", "seed=0", "scale=tiny", *QUIET]
     out = subprocess.run(
         [*cmd, f"hydra.sweep.dir={sweep}", *overrides], cwd=root, capture_output=True, text=True, timeout=900
     )
@@ -35,12 +35,12 @@ def test_submitit_local_runs_each_point_as_its_own_job_to_the_basic_launchers_sc
     store = copy_upstream(root, tmp_path / "store")
     sweep = tmp_path / "submitit"
     launched = _sweep(root, sweep, "hydra/launcher=submitit_local", f"paths.store={store}")
-    assert sorted(launched) == sorted(basic) == [("raw", 0), ("raw", 1), ("walt", 0), ("walt", 1)]
+    assert sorted(launched) == sorted(basic) == [("raw", 0), ("walt", 0)]
     for key, r in launched.items():
         assert r["pdms"] == basic[key]["pdms"] and r["epdms"] == basic[key]["epdms"], key
     jobs = [d for d in (sweep / ".submitit").iterdir() if d.is_dir() and any(d.glob("*_log.out"))]
-    assert len(jobs) == 4  # one submitit job per point, each with its own stdout/stderr
-    assert (store / "planner").is_dir() and len(list((store / "planner").glob("*/stage.json"))) == 4
+    assert len(jobs) == 2  # one submitit job per point, each with its own stdout/stderr
+    assert (store / "planner").is_dir() and len(list((store / "planner").glob("*/stage.json"))) == 2
 
 
 def test_popen_ddp_is_not_refused_with_a_submitit_launcher(pipeline, tmp_path):

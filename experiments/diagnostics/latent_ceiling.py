@@ -61,6 +61,8 @@ def experiment_tokenizer(
     from walt.stages.tokenizer import tokenizer_entry
 
     name, *own = spec.split()
+    if any(o.startswith("seed=") for o in own):
+        seed = None  # a spec that names its own seed is taken at that seed only
     seeded = [] if seed is None else [f"seed={seed}"]
     label = spec if seed is None else f"{spec} seed {seed}"
     cfg = compose_config(home, split, [f"experiment={name}", *overrides, *own, *seeded])
@@ -170,7 +172,8 @@ def main(argv: list[str] | None = None) -> None:
     home = args.walt_home.expanduser().resolve()
     specs = [resolve_tokenizer(s) for s in args.tokenizer]
     seeds = [None] if args.seeds is None else [int(x) for x in args.seeds.split(",")]
-    specs += [experiment_tokenizer(home, args.split, n, args.overrides, s) for n in args.experiment for s in seeds]
+    picked = [experiment_tokenizer(home, args.split, n, args.overrides, s) for n in args.experiment for s in seeds]
+    specs += list(dict(picked).items())  # a spec with its own seed= comes once
     if not specs:
         ap.error("give at least one --tokenizer or --experiment")
     labels = [label for label, _ in specs]
