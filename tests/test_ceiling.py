@@ -192,3 +192,25 @@ def test_the_script_pools_an_experiments_seeds_in_its_targets_row(eval_inputs):
     met = [CeilingTargets().check(results[k], results[HUMAN]) for k in ("ae seed 0", "ae seed 1")]
     assert cells[1] == "2" and cells[4] == "1.500 [0.000, 3.000]"  # ADE: 0 and 3 m
     assert cells[5:] == [f"{sum(m[k] for m in met)}/2" for k in ("pdms", "ec", "ade")] and cells[7] == "1/2"
+
+
+class Split(nn.Module):
+    """z_sem carries the xy of each waypoint, z_rec its heading; the decoder puts them back side by side."""
+
+    def encode(self, traj):
+        return traj[..., :2], traj[..., 2:]
+
+    def decode(self, z_a):
+        return z_a
+
+
+def test_a_round_trip_of_one_branch_zeroes_the_other():
+    traj = np.random.default_rng(1).normal(size=(4, 8, 3))
+    np.testing.assert_array_equal(round_trip(Split(), traj), traj)
+    rec, sem = round_trip(Split(), traj, branches="rec"), round_trip(Split(), traj, branches="sem")
+    np.testing.assert_array_equal(rec[..., :2], 0.0)  # z_sem zeroed: the xy are gone, the heading stays
+    np.testing.assert_array_equal(rec[..., 2], traj[..., 2])
+    np.testing.assert_array_equal(sem[..., :2], traj[..., :2])
+    np.testing.assert_array_equal(sem[..., 2], 0.0)
+    with pytest.raises(ValueError, match="branches"):
+        round_trip(Split(), traj, branches="z_rec")

@@ -24,9 +24,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from walt.analysis.ceiling import HUMAN, CeilingTargets, latent_ceiling
+from walt.analysis.ceiling import HUMAN, CeilingTargets, human_plans, kinematic_errors, latent_ceiling, round_trip
 from walt.eval.score import TABLE_COLUMNS
 from walt.models.tokenizer import load_tokenizer
 from walt.utils.machine import provenance
@@ -115,6 +116,22 @@ def error_table(results) -> list[str]:
         e = r.mean_errors
         cells = [label] + [f"{e[k]:.4f}" for k in ("ade", "fde", "speed_rms", "acceleration_rms", "yaw_rate_rms")]
         cells += [f"{100 * r.summary[k]:.1f}" for k in ("ec_lost", "ec_gained")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def branch_table(tokenizers: dict, target: np.ndarray) -> list[str]:
+    """The round trip's ADE and FDE with z_A, with z_rec alone (z_sem zeroed, as semantic masking does in
+    training) and with z_sem alone: how much of the geometry each branch carries."""
+    lines = [
+        "| tokenizer | ADE z_A (m) | ADE z_rec alone (m) | ADE z_sem alone (m) | FDE z_A (m) | FDE z_rec alone (m) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for label, tok in tokenizers.items():
+        errors = {b: kinematic_errors(round_trip(tok, target, branches=b), target) for b in ("both", "rec", "sem")}
+        ade = {b: float(np.mean(e["ade"])) for b, e in errors.items()}
+        fde = {b: float(np.mean(e["fde"])) for b, e in errors.items()}
+        cells = [label] + [f"{v:.4f}" for v in (ade["both"], ade["rec"], ade["sem"], fde["both"], fde["rec"])]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -229,6 +246,11 @@ def main(argv: list[str] | None = None) -> None:
         "tokenizer's seeds, and how many of its seeds meet each target:",
         "",
         *target_table(results, targets),
+        "",
+        "Which branch carries the geometry: the same round trips decoded from z_A, from z_rec alone (z_sem "
+        "zeroed, as the paper's semantic masking does to half of Stage 1's samples) and from z_sem alone:",
+        "",
+        *branch_table(tokenizers, np.stack(list(human_plans(paths).values()))),
         "",
     ]
     text = "\n".join(lines)

@@ -98,16 +98,24 @@ def _tensor_kind(module) -> tuple[torch.dtype, torch.device]:
     return params[0].dtype, params[0].device
 
 
+BRANCHES = ("both", "rec", "sem")  # what the decoder is given: z_A, z_rec alone (z_sem zeroed), z_sem alone
+
+
 @torch.no_grad()
-def round_trip(tokenizer, trajectories: np.ndarray, batch_size: int = 4096) -> np.ndarray:
-    """decode(encode(trajectories)) (N, P, 3) float64: z_A = [z_sem; z_rec], no semantic masking,
-    in the tokenizer's own dtype and device."""
+def round_trip(tokenizer, trajectories: np.ndarray, batch_size: int = 4096, branches: str = "both") -> np.ndarray:
+    """decode(encode(trajectories)) (N, P, 3) float64: z_A = [z_sem; z_rec], no semantic masking, in the
+    tokenizer's own dtype and device. ``branches="rec"`` zeroes z_sem before decoding, as the paper's
+    semantic masking does in training, and ``"sem"`` zeroes z_rec: which branch carries the geometry."""
+    if branches not in BRANCHES:
+        raise ValueError(f"branches={branches!r}: one of {BRANCHES}")
     trajectories = np.asarray(trajectories)
     dtype, device = _tensor_kind(tokenizer)
     out = []
     for start in range(0, len(trajectories), batch_size):
         x = torch.as_tensor(trajectories[start : start + batch_size], dtype=dtype, device=device)
         z_sem, z_rec = tokenizer.encode(x)
+        z_sem = torch.zeros_like(z_sem) if branches == "rec" else z_sem
+        z_rec = torch.zeros_like(z_rec) if branches == "sem" else z_rec
         out.append(tokenizer.decode(torch.cat([z_sem, z_rec], dim=-1)).double().cpu().numpy())
     return np.concatenate(out) if out else np.zeros((0, *trajectories.shape[1:]))
 
