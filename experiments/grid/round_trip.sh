@@ -4,7 +4,7 @@
 # pieces (every tokenizer lands in the stage store; a rerun continues where it stopped).
 #
 #   bash experiments/grid/round_trip.sh              # WALT_HOME selects the store (default ./walt-outputs)
-#   STEPS="default" bash ...                         # only some steps (default diagnostics)
+#   STEPS="default" bash ...                         # only some steps (default diagnostics epochs)
 #   OBJECTIVES="ae" DIAGNOSTICS="p_sem0 depth4" bash ... # only some diagnostics of step 2
 #
 # 1. default: Stage 1 of ae, walt and jepa (repa's tokenizer is jepa's) at 3 seeds, and their latent
@@ -13,12 +13,15 @@
 #    the semantic mask's share (p_sem = 0: z_rec never decodes alone), L_rec's weighting of headings (the
 #    normalised L_rec weighs each coordinate by its spread instead of metres + radians), capacity (depth 4,
 #    hidden 256) and, to tell the schedule from the budget, twice the epochs.
+# 3. epochs: every tokenizer of step 1 at EPOCHS epochs (default 60, the one change of step 2 that met
+#    every target at seed 0), 3 seeds, and their ceilings: does the budget, not the network, limit it?
 set -euo pipefail
 export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}  # jobs that share cores: no OpenMP spin-waiting
 train=${WALT_TRAIN:-walt-train}
 python=${PYTHON:-python}
 seeds=${SEEDS:-0,1,2}
-steps=${STEPS:-default diagnostics}
+steps=${STEPS:-default diagnostics epochs}
+epochs=${EPOCHS:-60}
 objectives=${OBJECTIVES:-ae walt}
 diagnostics=${DIAGNOSTICS:-p_sem0 normalized depth4 hidden256 epochs60}
 home=${WALT_HOME:-walt-outputs}
@@ -50,4 +53,11 @@ if has diagnostics; then
     done
   done
   ceiling "${args[@]}" --seeds 0 --out "$results/round_trip_diagnostics.md"
+fi
+
+if has epochs; then
+  $train -m "hydra.sweep.dir=$logs/epochs_$epochs" stage=tokenizer seed=$seeds experiment=ae,walt,jepa \
+    tokenizer.train.epochs=$epochs $quiet
+  ceiling --experiment "ae tokenizer.train.epochs=$epochs" --experiment "walt tokenizer.train.epochs=$epochs" \
+    --experiment "jepa tokenizer.train.epochs=$epochs" --seeds "$seeds" --out "$results/round_trip_epochs_$epochs.md"
 fi
