@@ -10,16 +10,11 @@
 #
 # The steps are independent sweeps over one store (its entries are locked while built), so two
 # shells may run different steps, or the same step over different experiments, at the same time.
-set -euo pipefail
-export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}  # jobs that share cores: no OpenMP spin-waiting
-train=${WALT_TRAIN:-walt-train}
-report=${WALT_REPORT:-walt-report}
-seeds=${SEEDS:-0,1,2}
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 steps=${STEPS:-ablation centred noise kinematics}
-logs=${WALT_HOME:-walt-outputs}/logs/latent_interface
+logs=$home/logs/latent_interface
 archive=${ARCHIVE:-experiments/results/latent_interface/runs}
 sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" "$@"; }
-has() { [[ " $steps " == *" $1 "* ]]; }
 
 # 1. The ablation at the paper-faithful defaults: six experiments x three seeds.
 has ablation && sweep ablation seed=$seeds experiment=walt,ae,raw,jepa,repa,blind

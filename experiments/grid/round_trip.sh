@@ -15,20 +15,13 @@
 #    hidden 256) and, to tell the schedule from the budget, twice the epochs.
 # 3. epochs: every tokenizer of step 1 at EPOCHS epochs (default 60, the one change of step 2 that met
 #    every target at seed 0), 3 seeds, and their ceilings: does the budget, not the network, limit it?
-set -euo pipefail
-export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}  # jobs that share cores: no OpenMP spin-waiting
-train=${WALT_TRAIN:-walt-train}
-python=${PYTHON:-python}
-seeds=${SEEDS:-0,1,2}
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 steps=${STEPS:-default diagnostics epochs}
 epochs=${EPOCHS:-60}
 objectives=${OBJECTIVES:-ae walt}
 diagnostics=${DIAGNOSTICS:-p_sem0 normalized depth4 hidden256 epochs60}
-home=${WALT_HOME:-walt-outputs}
 logs=$home/logs/round_trip
 results=${RESULTS:-experiments/results}
-quiet="world.progress=false world_model.progress=false data.progress=false trainer.enable_progress_bar=false"
-has() { [[ " $steps " == *" $1 "* ]]; }
 declare -A change=(
   [p_sem0]="tokenizer.model.p_sem=0.0"
   [normalized]="tokenizer.rec_loss=normalized"

@@ -13,21 +13,16 @@
 # The criterion, the same for every tokenizer and fixed before any planner trains
 # (experiments/diagnostics/stage1_convergence.py): a setting converges when the band of its last 5
 # epochs' val ADE lies within 1.2x of their median; among those, the lowest median val ADE wins.
-set -euo pipefail
-export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}  # jobs that share cores: no OpenMP spin-waiting
-train=${WALT_TRAIN:-walt-train}
-seeds=${SEEDS:-0,1,2}
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 steps=${STEPS:-peak settings}
 peaks=${PEAKS:-3e-4,1e-3,3e-3}
 warmup=${WARMUP:-200}      # linear warm-up steps of the cosine schedule (ours: about 7% of the 2,790 steps)
 ema=${EMA:-0.999}          # the EMA's decay per step (ours; Lightning's default); EMA=0.99: folders *_ema_0.99
 settings=${SETTINGS:-paper paper_ema cosine cosine_ema}
-logs=${WALT_HOME:-walt-outputs}/logs/stage1_convergence
-quiet="world.progress=false world_model.progress=false data.progress=false trainer.enable_progress_bar=false"
+logs=$home/logs/stage1_convergence
 # Every setting starts from the paper's preset (constant 1e-4, no average) and changes only what it names,
 # so the default (tokenizer/optim=warmup_cosine, the criterion's choice) never leaks into a candidate.
 sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" stage=tokenizer experiment=ae,walt tokenizer/optim=paper $quiet ${EXTRA:-} "$@"; }
-has() { [[ " $steps " == *" $1 "* ]]; }
 runs() { [[ " $settings " == *" $1 "* ]]; }
 cosine="tokenizer.optim.schedule=cosine tokenizer.optim.warmup_steps=$warmup tokenizer.optim.floor=0.0"
 

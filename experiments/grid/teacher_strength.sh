@@ -14,17 +14,10 @@
 #    one (world_model=strong) and the privileged control (world_model=privileged, ours).
 # 3. report: walt-report per world model (walt against raw, paired per seed and scene) and each world
 #    model's teacher discriminability and retrieval, in experiments/diagnostics/teacher_strength.py.
-set -euo pipefail
-export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}  # jobs that share cores: no OpenMP spin-waiting
-train=${WALT_TRAIN:-walt-train}
-python=${PYTHON:-python}
-seeds=${SEEDS:-0,1,2}
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 steps=${STEPS:-candidates teachers report}
 teachers=${TEACHERS:-default strong privileged}
-home=${WALT_HOME:-walt-outputs}
 logs=$home/logs/teacher_strength
-quiet="world.progress=false world_model.progress=false data.progress=false trainer.enable_progress_bar=false"
-has() { [[ " $steps " == *" $1 "* ]]; }
 declare -A candidates=(
   [epochs12]="world_model.train.epochs=12"
   [width32]="world_model.model.width=32"
