@@ -112,11 +112,15 @@ def test_a_new_loss_term_trains_into_its_own_entry(tiny_root, tmp_path):
     out = _train(tiny_root, "experiment=walt", "tokenizer/objective=cosine", "stage=all", search, "planner.target=null")
     assert out.returncode == 0, out.stderr[-3000:]
     store = tiny_root / "walt-outputs" / "store" / "tokenizer"
-    (entry,) = [
-        p
-        for p in store.glob("*/stage.json")
-        if json.loads(p.read_text())["config"]["tokenizer"]["objective"] == "cosine"
-    ]
+
+    def cosine_entries() -> list[Path]:  # the objective's, not any tokenizer's cosine schedule
+        return [
+            p
+            for p in store.glob("*/stage.json")
+            if json.loads(p.read_text())["config"]["tokenizer"]["objective"] == "cosine"
+        ]
+
+    (entry,) = cosine_entries()
     manifest = json.loads(entry.read_text())
     assert manifest["config"]["tokenizer"]["terms"]["cosine"]["weight"] == 0.5
     assert set(manifest["inputs"]) == {"tokens"}  # the term needs wm_tokens: the stage loaded and keyed them
@@ -132,7 +136,7 @@ def test_a_new_loss_term_trains_into_its_own_entry(tiny_root, tmp_path):
         "tokenizer.terms.cosine.weight=0.25",
     )
     assert again.returncode == 0, again.stderr[-3000:]
-    assert len([p for p in store.glob("*/stage.json") if "cosine" in p.read_text()]) == 2
+    assert len(cosine_entries()) == 2
 
 
 def _compose(tmp_path, *overrides):
