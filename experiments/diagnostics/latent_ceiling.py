@@ -120,19 +120,18 @@ def error_table(results) -> list[str]:
     return lines
 
 
-def branch_table(tokenizers: dict, target: np.ndarray) -> list[str]:
-    """The round trip's ADE and FDE with z_A, with z_rec alone (z_sem zeroed, as semantic masking does in
-    training) and with z_sem alone: how much of the geometry each branch carries."""
+def branch_table(results, tokenizers: dict, target: np.ndarray) -> list[str]:
+    """The round trip's ADE and FDE with z_A (``results``' own), with z_rec alone (z_sem zeroed, as semantic
+    masking does in training) and with z_sem alone: how much of the geometry each branch carries."""
     lines = [
         "| tokenizer | ADE z_A (m) | ADE z_rec alone (m) | ADE z_sem alone (m) | FDE z_A (m) | FDE z_rec alone (m) |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     for label, tok in tokenizers.items():
-        errors = {b: kinematic_errors(round_trip(tok, target, branches=b), target) for b in ("both", "rec", "sem")}
-        ade = {b: float(np.mean(e["ade"])) for b, e in errors.items()}
-        fde = {b: float(np.mean(e["fde"])) for b, e in errors.items()}
-        cells = [label] + [f"{v:.4f}" for v in (ade["both"], ade["rec"], ade["sem"], fde["both"], fde["rec"])]
-        lines.append("| " + " | ".join(cells) + " |")
+        rec, sem = (kinematic_errors(round_trip(tok, target, branches=b), target) for b in ("rec", "sem"))
+        both = results[label].mean_errors
+        values = (both["ade"], np.mean(rec["ade"]), np.mean(sem["ade"]), both["fde"], np.mean(rec["fde"]))
+        lines.append("| " + " | ".join([label, *(f"{float(v):.4f}" for v in values)]) + " |")
     return lines
 
 
@@ -250,7 +249,7 @@ def main(argv: list[str] | None = None) -> None:
         "Which branch carries the geometry: the same round trips decoded from z_A, from z_rec alone (z_sem "
         "zeroed, as the paper's semantic masking does to half of Stage 1's samples) and from z_sem alone:",
         "",
-        *branch_table(tokenizers, np.stack(list(human_plans(paths).values()))),
+        *branch_table(results, tokenizers, np.stack(list(human_plans(paths).values()))),
         "",
     ]
     text = "\n".join(lines)
