@@ -33,6 +33,18 @@ HELP = {
 }
 
 
+def test_the_commands_import_neither_lightning_nor_scipy_signal_before_they_work():
+    """Lightning (about 5 s) and scipy.signal (about 1.5 s) are imported where a stage trains or a plan is
+    scored, never by a command's module: `--help` and a mistyped override answer in the time torch and Hydra
+    take (experiments/results/cli_startup.md)."""
+    apps = ["train", "eval", "report", "analyze", "synth", "cache"]
+    probe = "import sys\n" + "".join(f"import walt.cli.{a}\n" for a in apps)
+    probe += "print(sorted(m for m in ('lightning', 'scipy.signal') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"
+
+
 def test_every_cli_prints_its_own_help(tmp_path):
     procs = {  # side by side: each is a fresh interpreter importing torch and Hydra
         command: subprocess.Popen(

@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from walt.data.datamodule import SPLITS
+from walt.data.splits import SPLITS
 from walt.experiments import PLAN_NOISE, TARGETS
 from walt.models.objectives import REC_LOSSES
 from walt.models.optim import OptimConfig

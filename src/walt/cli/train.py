@@ -117,11 +117,11 @@ def _check_world_is_built(cfg: DictConfig, stages: list[str]) -> None:
 
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run the stages ``cfg.stage`` names; returns ``{stage: result}``, writes ``stages.json`` and ``results.json``."""
-    _single_log_output()
     _refuse_popen_ddp_in_multirun(cfg)
     check(cfg)
     plan = stage_plan(cfg)
     _check_world_is_built(cfg, [s.name for s in plan])
+    _single_log_output()  # after the checks: a command refused at start-up never imports Lightning
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     ctx = StageContext(store=StageStore(cfg.paths.store), output_dir=output_dir)
     timings = {}

@@ -15,11 +15,10 @@ from walt.data.dataset import SceneDataset, collate_scenes
 from walt.data.index import SceneFilter
 from walt.data.navsim import ReadPolicy
 from walt.data.sampler import GlobalPermutationSampler, ResumableLoader, fit_progress
-from walt.data.splits import Split, SplitSpec, build_split, check_disjoint
+from walt.data.splits import SPLITS, Split, SplitSpec, build_split, check_disjoint
 from walt.data.tokens import TokenSource
 from walt.utils.keyed_random import keyed_generator
 
-SPLITS = ("train", "val", "test")
 log = logging.getLogger(__name__)
 
 

@@ -22,6 +22,8 @@ from walt.data.navsim import ReadPolicy
 
 logger = logging.getLogger(__name__)
 
+SPLITS = ("train", "val", "test")  # the split names a run may configure
+
 
 @dataclass(frozen=True)
 class SplitSpec:

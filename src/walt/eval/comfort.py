@@ -8,7 +8,6 @@ at the sequence length.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from walt.eval.simulate import AX, AY, DT, HEADING, YAW_ACC, YAW_RATE
 from walt.vehicle import REAR_TO_CENTER
@@ -37,15 +36,21 @@ def phase_unwrap(headings: np.ndarray) -> np.ndarray:
     return headings - 2 * np.pi * jumps
 
 
+def _savgol(*args, **kwargs) -> np.ndarray:
+    from scipy.signal import savgol_filter  # on first use: scipy.signal takes over a second to import
+
+    return savgol_filter(*args, **kwargs)
+
+
 def _smooth(signal: np.ndarray, window: int, poly: int = 2) -> np.ndarray:
-    return np.round(savgol_filter(signal, min(window, signal.shape[-1]), poly, axis=-1), DECIMALS)
+    return np.round(_savgol(signal, min(window, signal.shape[-1]), poly, axis=-1), DECIMALS)
 
 
 def _derivative(signal: np.ndarray, window: int, poly: int, deriv: int, dt: float = DT) -> np.ndarray:
     window = min(window, signal.shape[-1])
     if poly >= window:
         raise ValueError(f"a Savitzky-Golay window of {window} samples cannot fit a degree-{poly} polynomial")
-    return np.round(savgol_filter(signal, window, poly, deriv=deriv, delta=dt, axis=-1), DECIMALS)
+    return np.round(_savgol(signal, window, poly, deriv=deriv, delta=dt, axis=-1), DECIMALS)
 
 
 def _jerk(acceleration: np.ndarray, window: int) -> np.ndarray:
