@@ -41,6 +41,19 @@ def _summaries(root: Path) -> dict[str, Path]:
     return out
 
 
+def _raw_entry(root: Path) -> Path:
+    """The eval entry of ``experiment=raw``'s test plans (a sweep in the shared store adds other seeds' ones)."""
+    from walt.stages.plan import plan_entry
+
+    plans = plan_entry(_cfg(root, "experiment=raw"), "test").hash
+    (entry,) = [e for e in _summaries(root)["raw"] if _summary(e)["stage_hashes"]["plan"] == plans]
+    return entry
+
+
+def _summary(entry: Path) -> dict:
+    return json.loads((entry / "summary.json").read_text())
+
+
 @pytest.fixture(scope="module")
 def raw_run(tiny_root) -> Path:
     root = tiny_root
@@ -55,7 +68,7 @@ def test_the_chain_scores_the_planner_and_the_baselines(raw_run):
     cfg = _cfg(raw_run, "experiment=raw")
     n_scenes = len(metric_cache_paths(split_metric_cache(cfg)))
     for name in ("raw", "human", "constant_velocity"):
-        (entry,) = entries[name]
+        (entry,) = [_raw_entry(raw_run)] if name == "raw" else entries[name]
         summary = json.loads((entry / "summary.json").read_text())
         assert summary["scenes"] == n_scenes and summary["semantics"]["v1"] == "navsim v1.1 PDMS"
         assert summary["token_list_hash"] and summary["stage_hashes"]["reference"]
@@ -79,10 +92,8 @@ def test_walt_eval_scores_a_predictions_file_like_the_stage(raw_run, tmp_path):
     from walt.eval.predictions import load_predictions
     from walt.stages.plan import PLANS, plan_entry
 
-    (entry,) = _summaries(raw_run)["raw"]
-    stage = json.loads((entry / "summary.json").read_text())
+    stage = _summary(_raw_entry(raw_run))  # the score names the plans it scored
     planned = plan_entry(_cfg(raw_run, "experiment=raw"), "test")
-    assert stage["stage_hashes"]["plan"] == planned.hash  # the score names the plans it scored
     npz = planned.file(PLANS)
     plans = load_predictions(npz)
     path = tmp_path / "mine.pkl"
@@ -115,8 +126,7 @@ def test_the_planners_test_step_reports_the_stages_scores(raw_run):
     dm.setup()
     trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False)
     (result,) = trainer.test(task, dataloaders=dm.test_dataloader(), verbose=False)
-    (entry,) = _summaries(raw_run)["raw"]
-    stage = json.loads((entry / "summary.json").read_text())
+    stage = _summary(_raw_entry(raw_run))
     for key in ("v1_pdms", "v2_epdms", "v1_nc", "v2_ec"):
         assert result[f"test/{key}"] == pytest.approx(stage[key], abs=1e-5), key
     assert result["test/scenes"] == stage["scenes"] and not math.isnan(result["test/v2_ec"])

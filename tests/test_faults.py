@@ -162,7 +162,10 @@ def test_non_finite_tokens_stop_training_with_a_named_error_and_nothing_is_final
     source, _ = pipeline
     for stage in ("world", "bev", "world_model", "tokens", "data"):  # the tiny world and tokens, copied
         shutil.copytree(source / "walt-outputs" / "store" / stage, tmp_path / "walt-outputs" / "store" / stage)
-    (store,) = [p for p in (tmp_path / "walt-outputs" / "store" / "tokens").iterdir() if p.is_dir()]
+    from walt.stages.tokens import tokens_entry
+
+    cfg = _cfg(tmp_path, "experiment=raw")
+    store = tokens_entry(cfg.paths.store, cfg).path  # the raw planner's tokens (the shared store may hold others)
     manifest = json.loads((store / "manifest.json").read_text())
     shard = manifest["shards"][0]
     rows = np.load(store / shard["file"])
@@ -173,9 +176,7 @@ def test_non_finite_tokens_stop_training_with_a_named_error_and_nothing_is_final
     out = _run(tmp_path, "experiment=raw", "stage=planner")
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-3000:]
     assert "LatentPlanner: the training loss is nan at epoch 0" in out.stderr and "walt-cache verify" in out.stderr
-    assert not planner_entry(
-        _cfg(tmp_path, "experiment=raw").paths.store, _cfg(tmp_path, "experiment=raw")
-    ).is_complete()
+    assert not planner_entry(cfg.paths.store, cfg).is_complete()
 
 
 def test_a_damaged_token_entry_is_repaired_and_force_encodes_it_again(pipeline, tmp_path):
@@ -188,7 +189,10 @@ def test_a_damaged_token_entry_is_repaired_and_force_encodes_it_again(pipeline, 
     small = "tokens.shard_rows=64"
     out = _run(tmp_path, small, app="walt-cache")
     assert out.returncode == 0, out.stderr[-3000:]
-    (store,) = [p for p in (tmp_path / "walt-outputs" / "store" / "tokens").iterdir() if p.is_dir()]
+    from walt.stages.tokens import tokens_entry
+
+    cfg = _cfg(tmp_path, "experiment=raw")
+    store = tokens_entry(cfg.paths.store, cfg).path  # the raw planner's tokens (the shared store may hold others)
     built = {p.name: p.read_bytes() for p in store.glob("tokens-*.npy")} | {
         "manifest": (store / "manifest.json").read_bytes()
     }
