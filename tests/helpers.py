@@ -64,14 +64,15 @@ def walt_exe(name: str) -> str:
     return shutil.which(name) or str(Path(sys.executable).parent / name)
 
 
-def walt_train(root: Path, *args: str, timeout: int = 600) -> None:
+def walt_train(root: Path, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
     """Run ``walt-train stage=all <args> scale=tiny`` quietly in ``root`` (its store is ``root/walt-outputs``);
-    a ``stage=`` in ``args`` runs that stage instead."""
+    a ``stage=`` in ``args`` runs that stage instead. Returns the finished command (its output)."""
     exe = walt_exe("walt-train")
     quiet = ["world.progress=false", "world_model.progress=false", "data.progress=false"]
     cmd = [exe, "stage=all", *args, "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
     out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stderr[-3000:]
+    return out
 
 
 STAND_INS = {

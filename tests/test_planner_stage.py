@@ -18,7 +18,7 @@ from walt.models.tokenizer import load_tokenizer
 from walt.tasks.base import load_task
 from walt.tasks.callbacks import PlanWriter
 
-from helpers import walt_train
+from helpers import copy_upstream, walt_train
 
 VARIANTS = {  # experiment -> (the loss terms its objective returns, extra overrides)
     "walt": ({"flow"}, []),
@@ -51,10 +51,16 @@ def _datamodule(root: Path, experiment: str):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", list(VARIANTS))
-def test_stage_2_from_the_command_line(experiment, tiny_root, tmp_path):
-    root = tiny_root
+def test_stage_2_from_the_command_line(experiment, pipeline, tmp_path):
+    root, _ = pipeline
     terms, extra = VARIANTS[experiment]
-    walt_train(root, f"experiment={experiment}", *extra)
+    if extra:  # DDP: a store of its own, or the run would reuse the planner another test trained (not keyed)
+        root = tmp_path / "ddp"
+        copy_upstream(pipeline[0], root / "walt-outputs" / "store")
+        out = walt_train(root, f"experiment={experiment}", "stage=planner", *extra)
+        assert "MEMBER: 2/2" in out.stdout + out.stderr  # Lightning's line of the second rank's process group
+    else:
+        walt_train(root, f"experiment={experiment}")
     entry, tok_entry = _entries(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())
     assert metrics["target"] == ("latent" if experiment == "walt" else "raw")

@@ -19,7 +19,7 @@ from walt.models.terms import TermContext
 from walt.models.tokenizer import TokenizerConfig, TrajectoryTokenizer, load_tokenizer
 from walt.tasks.tokenizer import trajectory_errors
 
-from helpers import walt_train
+from helpers import copy_upstream, walt_train
 
 # ---------------------------------------------------------------------------------------------- L_WALT
 
@@ -247,10 +247,17 @@ def _tokenizer_entry(root: Path, objective: str) -> Path:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["walt", "jepa"])
-def test_stage_1_from_the_command_line(experiment, tiny_root):
-    """walt in one process, jepa in two spawned DDP processes (gloo)."""
-    root = tiny_root
-    walt_train(root, f"experiment={experiment}", *(["trainer=ddp_cpu"] if experiment == "jepa" else []))
+def test_stage_1_from_the_command_line(experiment, pipeline, tmp_path):
+    """walt in one process, jepa in two spawned DDP processes (gloo). The trainer is not part of a stage's key,
+    so the DDP run gets a store of its own: in the shared one it would reuse a tokenizer another test trained."""
+    root, _ = pipeline
+    if experiment == "jepa":
+        copy_upstream(root, tmp_path / "walt-outputs" / "store")
+        out = walt_train(tmp_path, f"experiment={experiment}", "stage=tokenizer", "trainer=ddp_cpu")
+        assert "MEMBER: 2/2" in out.stdout + out.stderr  # Lightning's line of the second rank's process group
+        root = tmp_path
+    else:
+        walt_train(root, f"experiment={experiment}")
     entry = _tokenizer_entry(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())["metrics"]
     tok = load_tokenizer(entry / "tokenizer.pt")
