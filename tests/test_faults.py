@@ -189,10 +189,7 @@ def test_a_damaged_token_entry_is_repaired_and_force_encodes_it_again(pipeline, 
     small = "tokens.shard_rows=64"
     out = _run(tmp_path, small, app="walt-cache")
     assert out.returncode == 0, out.stderr[-3000:]
-    from walt.stages.tokens import tokens_entry
-
-    cfg = _cfg(tmp_path, "experiment=raw")
-    store = tokens_entry(cfg.paths.store, cfg).path  # the raw planner's tokens (the shared store may hold others)
+    (store,) = [p for p in (tmp_path / "walt-outputs" / "store" / "tokens").iterdir() if p.is_dir()]
     built = {p.name: p.read_bytes() for p in store.glob("tokens-*.npy")} | {
         "manifest": (store / "manifest.json").read_bytes()
     }
