@@ -12,6 +12,15 @@ from helpers import walt_train, write_toy_logs
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `make test` runs one worker per core: a worker's own torch work (the in-process trainings) runs one
+    # thread, so it does not wait on threads the other worker's commands hold (with two, a planner-overfit
+    # test took 16-71 s instead of 6; the whole suite 1020 s instead of 810, one run each on 2 cores).
+    # The commands a test starts keep torch's default: they run while their worker waits.
+    import torch
+
+    torch.set_num_threads(1)
+
 TRAIN_LOGS = [f"train_{i:02d}" for i in range(6)]
 VAL_LOGS = [f"val_{i:02d}" for i in range(2)]
 TEST_LOGS = [f"test_{i:02d}" for i in range(3)]

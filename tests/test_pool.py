@@ -11,7 +11,7 @@ import time
 import pytest
 import torch
 
-from walt.utils.pool import process_pool
+from walt.utils.pool import THREAD_VARIABLES, process_pool
 
 
 def _threads() -> tuple[int, list[int]]:
@@ -20,7 +20,18 @@ def _threads() -> tuple[int, list[int]]:
     return torch.get_num_threads(), [p["num_threads"] for p in threadpool_info()]
 
 
-def test_pool_workers_have_one_thread():
+def test_pool_workers_have_one_thread(monkeypatch):
+    threads = torch.get_num_threads()
+    for variable in THREAD_VARIABLES:  # a parent of two threads, whatever the suite's own processes run
+        monkeypatch.setenv(variable, "2")
+    torch.set_num_threads(2)
+    try:
+        _pools_run_one_thread()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _pools_run_one_thread() -> None:
     for spawn in (False, True):
         with process_pool(1, spawn=spawn) as pool:
             torch_threads, pools = pool.submit(_threads).result()
@@ -30,7 +41,7 @@ def test_pool_workers_have_one_thread():
 
 HOLDER = r"""
 import fcntl, sys, time
-from walt.utils.pool import process_pool
+from walt.utils.pool import THREAD_VARIABLES, process_pool
 
 lock = open(sys.argv[1], "w")
 fcntl.flock(lock, fcntl.LOCK_EX)  # as a stage entry's build holds its lock while its pool works
