@@ -52,11 +52,12 @@ def _datamodule(root: Path, experiment: str):
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", list(VARIANTS))
 def test_stage_2_from_the_command_line(experiment, pipeline, tmp_path):
-    root, _ = pipeline
+    shared, _ = pipeline
+    root = shared
     terms, extra = VARIANTS[experiment]
     if extra:  # DDP: a store of its own, or the run would reuse the planner another test trained (not keyed)
         root = tmp_path / "ddp"
-        copy_upstream(pipeline[0], root / "walt-outputs" / "store")
+        copy_upstream(shared, root / "walt-outputs" / "store")
         out = walt_train(root, f"experiment={experiment}", "stage=planner", *extra)
         assert "MEMBER: 2/2" in out.stdout + out.stderr  # Lightning's line of the second rank's process group
     else:

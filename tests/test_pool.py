@@ -41,7 +41,7 @@ def _pools_run_one_thread() -> None:
 
 HOLDER = r"""
 import fcntl, sys, time
-from walt.utils.pool import THREAD_VARIABLES, process_pool
+from walt.utils.pool import process_pool
 
 lock = open(sys.argv[1], "w")
 fcntl.flock(lock, fcntl.LOCK_EX)  # as a stage entry's build holds its lock while its pool works
