@@ -62,3 +62,21 @@ def pipeline(tiny_root):
     walt_train(tiny_root)
     runs = sorted((tiny_root / "walt-outputs" / "logs" / "all" / "runs").iterdir())
     return tiny_root, json.loads((runs[-1] / "stages.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def chain(pipeline):
+    """``chain(experiment)``: the run folder (``results.json``, ``stages.json``) of ``walt-train
+    experiment=<experiment> scale=tiny`` in ``tiny_root``, run once per session: the tests that read a
+    finished chain share one command instead of each starting one that reuses every entry."""
+    root, _ = pipeline
+    runs: dict[str, Path] = {}
+
+    def run(experiment: str) -> Path:
+        if experiment not in runs:
+            run_dir = root / "walt-outputs" / "logs" / "chains" / experiment
+            walt_train(root, f"experiment={experiment}", "eval.progress=false", f"hydra.run.dir={run_dir}")
+            runs[experiment] = run_dir
+        return runs[experiment]
+
+    return run

@@ -75,6 +75,57 @@ def walt_train(root: Path, *args: str, timeout: int = 600) -> subprocess.Complet
     return out
 
 
+def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
+    """``app`` (a ``walt-*`` console script) run in this process on ``args`` from ``cwd``: its entry point's
+    ``main()`` with ``sys.argv`` set, stdout and stderr captured, the exit code from its ``SystemExit``.
+
+    For a command that is refused at start-up or asked for ``--help``, so never trains: a fresh interpreter
+    spends 3-8 s importing torch, Lightning and Hydra before it answers, this process has them already.
+    Hydra clears its global state when a command ends; here the logging handlers a run configured are
+    closed, the loggers and the environment restored. ``HYDRA_FULL_ERROR`` is unset, as in a user's shell.
+    What a console script adds (its own interpreter, the installed script) is tested through ``subprocess``
+    elsewhere (``test_cli``)."""
+    import contextlib
+    import importlib.metadata
+    import io
+    import logging
+
+    (entry,) = importlib.metadata.entry_points(group="console_scripts", name=app)
+    main = entry.load()
+
+    def loggers() -> list[logging.Logger]:
+        named = logging.Logger.manager.loggerDict.values()
+        return [logging.getLogger(), *(lg for lg in named if isinstance(lg, logging.Logger))]
+
+    saved = {id(lg): (lg, lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers()}
+    argv, cwd_before, env = sys.argv, os.getcwd(), dict(os.environ)
+    os.environ.pop("HYDRA_FULL_ERROR", None)
+    out, err, code = io.StringIO(), io.StringIO(), 0
+    try:
+        sys.argv = [walt_exe(app), *args]
+        os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main()
+            except SystemExit as stop:
+                if isinstance(stop.code, str):
+                    print(stop.code, file=sys.stderr)
+                code = 1 if isinstance(stop.code, str) else int(stop.code or 0)
+    finally:
+        sys.argv = argv
+        os.chdir(cwd_before)
+        os.environ.clear()
+        os.environ.update(env)
+        for lg in loggers():
+            kept, level, propagate, disabled = saved.get(id(lg), (lg, [], logging.NOTSET, True, False))[1:]
+            for handler in lg.handlers:
+                if handler not in kept:
+                    handler.close()
+            lg.handlers[:], lg.propagate, lg.disabled = kept, propagate, disabled
+            lg.setLevel(level)
+    return subprocess.CompletedProcess([app, *args], code, out.getvalue(), err.getvalue())
+
+
 STAND_INS = {
     "nuplan/planning/simulation/trajectory/trajectory_sampling.py": """
         class TrajectorySampling:

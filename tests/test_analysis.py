@@ -72,14 +72,12 @@ def test_the_figure_is_drawn(tmp_path):
 
 
 @pytest.mark.slow
-def test_walt_analyze_on_a_tiny_run(tiny_root):
+def test_walt_analyze_on_a_tiny_run(tiny_root, chain):
     import json
     import subprocess
 
-    from helpers import walt_train
-
     root = tiny_root
-    walt_train(root, "experiment=walt", "eval.progress=false")
+    chain("walt")
     logs = root / "walt-outputs" / "logs"
     exe = Path(sys.executable).parent / "walt-analyze"
     out = subprocess.run([str(exe), str(logs), "--samples", "100"], capture_output=True, text=True, timeout=600)

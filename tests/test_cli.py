@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers import run_cli
+
 WALT_TRAIN = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
 
 
@@ -46,22 +48,12 @@ def test_the_commands_import_neither_lightning_nor_scipy_signal_before_they_work
 
 
 def test_every_cli_prints_its_own_help(tmp_path):
-    procs = {  # side by side: each is a fresh interpreter importing torch and Hydra
-        command: subprocess.Popen(
-            [shutil.which(command) or str(Path(sys.executable).parent / command), "--help"],
-            cwd=tmp_path,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for command in HELP
-    }
-    for command, proc in procs.items():
-        out, err = proc.communicate(timeout=300)
-        assert proc.returncode == 0, err
-        assert out.startswith(f"{command}:") and "walt-train:" not in out
-        for option in HELP[command]:
-            assert option in out, (command, option)
+    for command, options in HELP.items():
+        out = run_cli(tmp_path, command, "--help")
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.startswith(f"{command}:") and "walt-train:" not in out.stdout
+        for option in options:
+            assert option in out.stdout, (command, option)
 
 
 def test_stage_data_from_another_folder(tmp_path, openscene_root):
@@ -87,9 +79,9 @@ def test_stage_data_from_another_folder(tmp_path, openscene_root):
 
 
 def test_bad_input_fails_with_a_clear_message(tmp_path, openscene_root):
-    out = _run(["stage=nope"], tmp_path)
+    out = run_cli(tmp_path, "walt-train", "stage=nope")
     assert out.returncode != 0 and "unknown stage 'nope'; known stages: all, world, data, world_model, " in out.stderr
-    out = _run(["stage=data", "data=navsim", f"paths.openscene={tmp_path}/missing"], tmp_path)
+    out = run_cli(tmp_path, "walt-train", "stage=data", "data=navsim", f"paths.openscene={tmp_path}/missing")
     assert out.returncode != 0 and "log directory" in out.stderr and "does not exist" in out.stderr
 
 
@@ -174,7 +166,7 @@ CLOSED = [  # (overrides, what the one line says): a key no schema declares is r
 def test_overrides_are_closed(tmp_path, args, says):
     """Hydra's hint `+key=value` adds a key; walt refuses it at start-up, in one line, before anything is
     stored (a `+trainer.fast_dev_run=true` tokenizer was once stored as a finished one)."""
-    out = _run([*args, "scale=tiny"], tmp_path)
+    out = run_cli(tmp_path, "walt-train", *args, "scale=tiny")
     assert out.returncode == 2, out.stderr[-2000:]
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and says in lines[0], out.stderr

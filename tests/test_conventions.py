@@ -14,7 +14,7 @@ import torch
 import yaml
 
 from helpers import QUIET as HELPER_QUIET
-from helpers import copy_upstream, walt_exe
+from helpers import copy_upstream, run_cli, walt_exe
 
 QUIET = ["scale=tiny", "plan.progress=false", *HELPER_QUIET]
 
@@ -79,7 +79,7 @@ def test_ckpt_path_fine_tunes_a_planner_from_the_checkpoints_weights(root, raw_r
 def test_ckpt_path_of_another_task_or_no_file_is_one_line(root, tmp_path):
     world_model = next((root / "walt-outputs" / "store" / "world_model").glob("*/checkpoints/*.ckpt"))
     for path, says in ((world_model, "not a Stage 2 planner's"), (tmp_path / "none.ckpt", "no such file")):
-        out = _run(root, "walt-eval", f"ckpt_path={path}", f"hydra.run.dir={tmp_path}")
+        out = run_cli(root, "walt-eval", f"ckpt_path={path}", f"hydra.run.dir={tmp_path}", *QUIET)
         lines = out.stderr.strip().splitlines()
         assert out.returncode == 2 and len(lines) == 1 and says in lines[0], out.stderr[-2000:]
 

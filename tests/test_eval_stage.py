@@ -23,8 +23,6 @@ from walt.eval.split import BatchScorer, metric_cache_paths
 from walt.stages.reference import load_references, split_metric_cache
 from walt.tasks.base import load_task
 
-from helpers import walt_train
-
 WALT_EVAL = shutil.which("walt-eval") or str(Path(sys.executable).parent / "walt-eval")
 
 
@@ -55,10 +53,9 @@ def _summary(entry: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def raw_run(tiny_root) -> Path:
-    root = tiny_root
-    walt_train(root, "experiment=raw")
-    return root
+def raw_run(tiny_root, chain) -> Path:
+    chain("raw")
+    return tiny_root
 
 
 @pytest.mark.slow

@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_dir
 
 from walt._conf import config_dir
 
-from helpers import walt_exe, walt_train
+from helpers import walt_exe
 
 TESTS = Path(__file__).resolve().parent
 TIMEOUT = 300
@@ -69,13 +69,13 @@ def _weights(entry: Path, stage: str) -> dict[str, torch.Tensor]:
 
 
 @pytest.mark.slow
-def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weights(tiny_root, tmp_path):
+def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weights(tiny_root, chain, tmp_path):
     """Killed in epoch 1 of each training stage in turn, with a loader worker process (which runs ahead
     of training and draws its indices when created): the world model and the tokenizer after batch 2
     with a checkpoint after every step, so their reruns resume at batch 3; the planner right after
     epoch 0's checkpoint, so its rerun resumes at epoch 1's start. Each ends with the weights of an
     uninterrupted run without workers or step checkpoints."""
-    walt_train(tiny_root, "experiment=walt")  # the uninterrupted run: checkpoints after each epoch only
+    chain("walt")  # the uninterrupted run: checkpoints after each epoch only
     reference = _entries(tiny_root)
     root = tmp_path
     workers = ["data.num_workers=1", "world_model.num_workers=1"]

@@ -18,7 +18,7 @@ from walt.data.token_store import TokenStore
 from walt.eval.predictions import load_predictions
 from walt.world_model.external import encoder_inputs, load_encoder
 
-from helpers import navsim_stand_ins, walt_exe
+from helpers import navsim_stand_ins, run_cli, walt_exe
 
 TOY_WORLD_MODEL = '''
 """A toy external world model: 16 tokens (a 4 x 4 grid) of width 16 from the past poses and ego status."""
@@ -312,7 +312,7 @@ def test_walt_cache_needs_a_config_hash_and_an_encoder(logs, tmp_path):
     from walt.utils.config import ConfigError
 
     base = _real_path(logs, tmp_path / "store")
-    out = _run(tmp_path, [walt_exe("walt-cache"), *base, "world_model.config_hash=null"])  # one line, exit 2
+    out = run_cli(tmp_path, "walt-cache", *base, "world_model.config_hash=null")  # one line, exit 2
     assert out.returncode == 2 and "world_model.config_hash is not set" in out.stderr and "Traceback" not in out.stderr
     ctx = StageContext(StageStore(tmp_path / "walt-outputs" / "store"), tmp_path)
     with pytest.raises(ConfigError, match="has no world_model.encoder"):

@@ -18,7 +18,7 @@ from hydra.utils import instantiate
 from walt._conf import config_dir
 from walt.experiments import EXPERIMENTS
 
-from helpers import copy_upstream, walt_train
+from helpers import copy_upstream, run_cli, walt_train
 
 EXE = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
 REPORT = shutil.which("walt-report") or str(Path(sys.executable).parent / "walt-report")
@@ -36,9 +36,8 @@ def _latest_results(root: Path) -> dict:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_every_experiment_runs_end_to_end_and_writes_results(root, experiment):
-    walt_train(root, f"experiment={experiment}", "eval.progress=false")
-    r = _latest_results(root)
+def test_every_experiment_runs_end_to_end_and_writes_results(chain, experiment):
+    r = json.loads((chain(experiment) / "results.json").read_text())
     assert r["experiment"] == experiment and r["seeds"] == {"seed": 0, "world": 0, "world_model": 0}
     for key in ("pdms", "epdms", "open_loop", "flops", "stage_seconds", "stage_hashes", "config", "packages"):
         assert r[key], key
@@ -62,29 +61,22 @@ def test_every_experiment_runs_end_to_end_and_writes_results(root, experiment):
     ],
 )
 def test_bad_combinations_fail_before_any_work(tmp_path, overrides, message):
-    out = subprocess.run([EXE, *overrides, "scale=tiny"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    out = run_cli(tmp_path, "walt-train", *overrides, "scale=tiny")
     assert out.returncode != 0 and message in out.stderr + out.stdout
     assert not (tmp_path / "walt-outputs" / "store").exists()  # nothing was built
 
 
 def test_a_multirun_with_popen_ddp_is_refused(tmp_path):
-    out = subprocess.run(
-        [EXE, "-m", "experiment=raw", "seed=0,1", "trainer=ddp", "scale=tiny"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    out = run_cli(tmp_path, "walt-train", "-m", "experiment=raw", "seed=0,1", "trainer=ddp", "scale=tiny")
     assert out.returncode == 2 and "ddp_spawn" in out.stderr and "basic launcher" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr  # one line, no traceback
 
 
 @pytest.mark.slow
-def test_a_second_run_trains_nothing(root):
-    walt_train(root, "experiment=raw", "eval.progress=false")
+def test_a_second_run_trains_nothing(root, chain):
+    first = json.loads((chain("raw") / "results.json").read_text())
     store = root / "walt-outputs" / "store"
     before = {p: p.stat().st_mtime_ns for p in store.glob("*/*/stage.json")}
-    first = _latest_results(root)
     walt_train(root, "experiment=raw", "eval.progress=false")
     after = {p: p.stat().st_mtime_ns for p in store.glob("*/*/stage.json")}
     second = _latest_results(root)
@@ -159,11 +151,11 @@ def _straight_and_resumed(build, dm, tmp_path: Path, extra=lambda: ()):
 
 
 @pytest.mark.slow
-def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
+def test_an_interrupted_planner_resumes_to_the_same_weights(pipeline, tmp_path):
     """Checkpoints carry optimiser, scheduler and loop state; the draws are keyed, so no RNG state is needed."""
     from walt.stages.planner import build_planner
 
-    walt_train(root, "experiment=raw", "eval.progress=false")  # the tiny world and tokens
+    root, _ = pipeline  # the tiny world and its tokens
     cfg = _cfg(root, "experiment=raw")
     dm = instantiate(cfg.data, batch_size=16, progress=False)
     dm.setup()
@@ -175,13 +167,13 @@ def test_an_interrupted_planner_resumes_to_the_same_weights(root, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("ema", [None, 0.9])
-def test_an_interrupted_tokenizer_resumes_to_the_same_weights(root, tmp_path, ema):
+def test_an_interrupted_tokenizer_resumes_to_the_same_weights(pipeline, tmp_path, ema):
     """Stage 1 of walt (batches of same-log groups, the logit scale's own learning rate, masked z_sem), also
     with an EMA of its weights (the average is in the checkpoint): a run stopped after its first epoch and
     resumed from its checkpoint ends with the straight run's weights."""
     from walt.stages.tokenizer import build_task, weight_averaging
 
-    walt_train(root, "experiment=raw", "eval.progress=false")  # the tiny world and tokens
+    root, _ = pipeline  # the tiny world and its tokens
     cfg = _cfg(root, "experiment=walt")
     dm = instantiate(cfg.data, batch_size=16, group_size=4, progress=False)
     dm.setup()

@@ -51,7 +51,7 @@ def _datamodule(root: Path, experiment: str):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", list(VARIANTS))
-def test_stage_2_from_the_command_line(experiment, pipeline, tmp_path):
+def test_stage_2_from_the_command_line(experiment, pipeline, chain, tmp_path):
     shared, _ = pipeline
     root = shared
     terms, extra = VARIANTS[experiment]
@@ -61,7 +61,7 @@ def test_stage_2_from_the_command_line(experiment, pipeline, tmp_path):
         out = walt_train(root, f"experiment={experiment}", "stage=planner", *extra)
         assert "MEMBER: 2/2" in out.stdout + out.stderr  # Lightning's line of the second rank's process group
     else:
-        walt_train(root, f"experiment={experiment}")
+        chain(experiment)
     entry, tok_entry = _entries(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())
     assert metrics["target"] == ("latent" if experiment == "walt" else "raw")

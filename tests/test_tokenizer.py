@@ -247,7 +247,7 @@ def _tokenizer_entry(root: Path, objective: str) -> Path:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["walt", "jepa"])
-def test_stage_1_from_the_command_line(experiment, pipeline, tmp_path):
+def test_stage_1_from_the_command_line(experiment, pipeline, chain, tmp_path):
     """walt in one process, jepa in two spawned DDP processes (gloo). The trainer is not part of a stage's key,
     so the DDP run gets a store of its own: in the shared one it would reuse a tokenizer another test trained."""
     root, _ = pipeline
@@ -257,7 +257,7 @@ def test_stage_1_from_the_command_line(experiment, pipeline, tmp_path):
         assert "MEMBER: 2/2" in out.stdout + out.stderr  # Lightning's line of the second rank's process group
         root = tmp_path
     else:
-        walt_train(root, f"experiment={experiment}")
+        chain(experiment)
     entry = _tokenizer_entry(root, experiment)
     metrics = json.loads((entry / "metrics.json").read_text())["metrics"]
     tok = load_tokenizer(entry / "tokenizer.pt")
@@ -270,10 +270,10 @@ def test_stage_1_from_the_command_line(experiment, pipeline, tmp_path):
 
 
 @pytest.mark.slow
-def test_stage_1_resumes_a_build_interrupted_after_its_last_epoch(tiny_root):
+def test_stage_1_resumes_a_build_interrupted_after_its_last_epoch(tiny_root, chain):
     """The checkpoint of the last epoch is there but nothing after it: the rerun validates it again."""
     root = tiny_root
-    walt_train(root, "experiment=walt")
+    chain("walt")
     entry = _tokenizer_entry(root, "walt")
     before = json.loads((entry / "metrics.json").read_text())["metrics"]
     partial = entry.with_name(entry.name + ".partial")

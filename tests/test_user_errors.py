@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import QUIET, copy_upstream, walt_exe
+from helpers import QUIET, copy_upstream, run_cli, walt_exe
 
 
 def _run(cwd: Path, app: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:
@@ -51,36 +51,36 @@ def test_a_plans_file_of_the_wrong_shape_is_named_in_one_line(pipeline, tmp_path
     root, _ = pipeline
     bad = tmp_path / "bad.npz"
     np.savez(bad, tokens=np.array(["a", "b"]), poses=np.zeros((2, 4, 3)))
-    _one_line(_run(root, "walt-eval", f"predictions={bad}", "scale=tiny", *QUIET), str(bad), "(2, 8, 3)")
+    _one_line(run_cli(root, "walt-eval", f"predictions={bad}", "scale=tiny", *QUIET), str(bad), "(2, 8, 3)")
 
 
 def test_plans_of_another_split_or_another_world_say_which_overrides_to_give(own_root, test_plans):
     root = own_root
     plans = test_plans
-    out = _run(root, "walt-eval", f"predictions={plans}", "eval.split=val", "scale=tiny", *QUIET)
+    out = run_cli(root, "walt-eval", f"predictions={plans}", "eval.split=val", "scale=tiny", *QUIET)
     _one_line(out, "of split val have no plan", "all 30 plans are of split test: score them with eval.split=test")
-    out = _run(root, "walt-eval", f"predictions={plans}", "version=v2", *QUIET)  # scale=tiny left out
+    out = run_cli(root, "walt-eval", f"predictions={plans}", "version=v2", *QUIET)  # scale=tiny left out
     _one_line(out, str(plans), "scored in the world they were planned in", "is not built in", "(e.g. scale=tiny)")
 
 
 def test_walt_analyze_on_a_folder_without_runs(tmp_path):
-    _one_line(_run(tmp_path, "walt-analyze", str(tmp_path)), "no results.json below it", "walt-train experiment=")
+    _one_line(run_cli(tmp_path, "walt-analyze", str(tmp_path)), "no results.json below it", "walt-train experiment=")
 
 
 def test_one_stage_on_an_empty_store_says_to_run_the_chain_and_leaves_nothing(tmp_path):
-    out = _run(tmp_path, "walt-train", "experiment=jepa", "stage=tokenizer", "scale=tiny", *QUIET)
+    out = run_cli(tmp_path, "walt-train", "experiment=jepa", "stage=tokenizer", "scale=tiny", *QUIET)
     _one_line(out, "stage=tokenizer reads the embedded world", "is not built in", "run the chain (stage=all)")
     assert not (tmp_path / "walt-outputs" / "store").exists()
 
 
 def test_walt_cache_verify_has_its_own_help_and_names_a_folder_that_is_no_store(tmp_path):
-    out = _run(tmp_path, "walt-cache", "verify", "--help")
+    out = run_cli(tmp_path, "walt-cache", "verify", "--help")
     assert out.returncode == 0 and "usage: walt-cache verify" in out.stdout and "store" in out.stdout
-    _one_line(_run(tmp_path, "walt-cache", "verify", str(tmp_path)), str(tmp_path), "no token store here")
+    _one_line(run_cli(tmp_path, "walt-cache", "verify", str(tmp_path)), str(tmp_path), "no token store here")
 
 
 def test_walt_report_says_what_its_options_are(tmp_path):
-    out = _run(tmp_path, "walt-report", "--help")
+    out = run_cli(tmp_path, "walt-report", "--help")
     assert (
         out.returncode == 0
         and "resamples of the log bootstrap" in out.stdout
@@ -135,7 +135,7 @@ def test_a_run_that_reuses_a_trained_entry_links_its_curves_and_prints_lightning
 
 
 def test_an_external_world_model_without_its_store_is_named_before_any_stage_runs(tmp_path):
-    out = _run(tmp_path, "walt-train", "world_model=external", "stage=tokens", "scale=tiny", *QUIET)
+    out = run_cli(tmp_path, "walt-train", "world_model=external", "stage=tokens", "scale=tiny", *QUIET)
     _one_line(out, "world_model.store: no value (???): give one")
     assert not (tmp_path / "walt-outputs" / "store").exists()
 
