@@ -4,6 +4,7 @@ the settings in ``NOT_KEYED`` change how it runs, not what it makes."""
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import pytest
 import torch
@@ -178,7 +179,7 @@ def test_the_key_is_the_sections_as_composed(tmp_path):
     assert "compile" not in key["tokenizer"] and "num_workers" not in key["data"]
     assert key["trainer"] == {"precision": "32-true"}
     assert set(key["data"]["splits"]) == {"train", "val"}  # the test split is planned later
-    assert StageStore(tmp_path).entry("tokenizer", key).hash == _entry(cfg, "tokenizer").hash
+    assert StageStore(cfg.paths.store).entry("tokenizer", key).hash == _entry(cfg, "tokenizer").hash
 
 
 @pytest.mark.slow
@@ -234,3 +235,38 @@ def test_a_callback_that_changes_training_is_keyed(tmp_path):
         "callbacks=none",
     ):
         assert _entry(_compose(tmp_path, "experiment=ae", observer), "tokenizer").hash == base, observer
+
+
+def test_a_key_names_paths_in_the_store_relative_to_it():
+    from walt.stages.store import STORE_IN_KEY, store_relative
+
+    key = {"a": "/s/world/x", "b": ["/s", "/sx/y", 3, None], "c": {"d": "/s/"}}
+    assert store_relative(key, ("/s",)) == {
+        "a": f"{STORE_IN_KEY}/world/x",
+        "b": [STORE_IN_KEY, "/sx/y", 3, None],  # /sx is another folder
+        "c": {"d": f"{STORE_IN_KEY}/"},
+    }
+    assert store_relative(key, ()) == key
+
+
+def test_a_store_at_another_path_keeps_every_key(tmp_path, monkeypatch):
+    """The embedded world's logs are read from the store (`<store>/world/<hash>/navsim_logs/...`): a store that
+    is moved, given relative to the working folder, or mounted elsewhere on another node keys every stage as
+    before, so nothing is trained again; logs outside the store (real NAVSIM data) are keyed where they are."""
+    from walt.stages.evaluate import _eval_key
+    from walt.stages.plan import plan_entry
+
+    def hashes(root, *overrides):
+        cfg = _compose(root, "experiment=walt", *overrides)
+        out = {stage: _entry(cfg, stage).hash for stage in TRAINING}
+        scores = StageStore(cfg.paths.store).entry("eval", _eval_key(cfg) | {"agent": "walt"})
+        return out | {"plan": plan_entry(cfg, "test").hash, "eval": scores.hash}
+
+    here = hashes(tmp_path / "a")
+    monkeypatch.chdir(tmp_path)
+    assert hashes(tmp_path / "b" / "elsewhere") == here == hashes(Path("relative"))
+    cfg = _compose(tmp_path / "a", "experiment=walt")
+    manifest = _entry(cfg, "planner").config
+    assert manifest["data"]["splits"]["train"]["logs_dir"].startswith("<paths.store>/world/")
+    real = [f"data.splits.train.logs_dir={tmp_path}/{d}/navsim_logs/train" for d in ("x", "y")]
+    assert hashes(tmp_path / "a", real[0])["planner"] != hashes(tmp_path / "a", real[1])["planner"]

@@ -9,6 +9,10 @@ from building the same entry at once: the one that waited says which process hol
 reuses the entry the other built. A filesystem that refuses file locks (Lustre mounted without
 ``flock``, some FUSE and SMB mounts) stops the command with :class:`StoreLockError`, never with two
 writers.
+
+A key names a path inside the store relative to it (``<paths.store>/world/<hash>/...``, see
+:func:`store_relative`): an entry is named by its hash, so where the store lives decides nothing a stage
+makes, and a store that is moved, or mounted at another path on another node, keeps every key.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ EXPORTS = {"tokenizer": "tokenizer.pt", "world_model": "encoder.pt"}  # the froz
 SCENES = "scenes.csv"  # eval: one row of sub-scores per scored scene
 SUMMARY = "summary.json"  # eval: the means over the scored scenes
 LOGS = "logs.json"  # a training stage: the folders its logger wrote the curves to (walt.stages.fit.link_logs)
+STORE_IN_KEY = "<paths.store>"  # how a key writes the store's own folder (store_relative)
 
 
 RANK_VARIABLES = ("RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID")  # torchrun, Lightning's launcher, SLURM
@@ -81,12 +86,29 @@ def same_job(rank0: Mapping[str, Any], mine: Mapping[str, Any]) -> bool:
     return bool(rank0) and rank0.get("host") == mine.get("host") and rank0.get("pid") == os.getppid()
 
 
+def store_relative(value: Any, roots: tuple[str, ...]) -> Any:
+    """``value`` (a key: plain dicts, lists and leaves) with every string that is a path in the store (one
+    of ``roots``, the store's folder as given and resolved) written from ``STORE_IN_KEY`` instead: the
+    embedded world's logs, ``<store>/world/<hash>/navsim_logs/train``, are keyed by the world's hash."""
+    if isinstance(value, dict):
+        return {k: store_relative(v, roots) for k, v in value.items()}
+    if isinstance(value, list):
+        return [store_relative(v, roots) for v in value]
+    if isinstance(value, str):
+        for root in roots:
+            if value == root or value.startswith(root + os.sep):
+                return STORE_IN_KEY + value[len(root) :]
+    return value
+
+
 class StageEntry:
     """One keyed output folder of a stage."""
 
-    def __init__(self, root: Path, stage: str, config: Any, inputs: Mapping[str, str]):
+    def __init__(
+        self, root: Path, stage: str, config: Any, inputs: Mapping[str, str], roots: tuple[str, ...] | None = None
+    ):
         self.stage = stage
-        self.config = json.loads(canonical_json(config))
+        self.config = store_relative(json.loads(canonical_json(config)), (str(root),) if roots is None else roots)
         self.inputs = dict(sorted(inputs.items()))
         self.hash = config_hash({"stage": stage, "config": self.config, "inputs": self.inputs})
         self.path = root / stage / self.hash
@@ -336,9 +358,12 @@ class StageStore:
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root).expanduser().resolve()
+        given = os.path.expanduser(os.fspath(root))  # a config's paths are the store as given (maybe relative)
+        forms = (os.path.normpath(given), os.path.abspath(given), str(self.root))
+        self.roots = tuple(dict.fromkeys(p.rstrip(os.sep) for p in forms))
 
     def entry(self, stage: str, config: Any, inputs: Mapping[str, str] | None = None) -> StageEntry:
-        return StageEntry(self.root, stage, config, inputs or {})
+        return StageEntry(self.root, stage, config, inputs or {}, self.roots)
 
     def existing(self, stage: str, hash: str) -> StageEntry:
         """A complete entry found by its hash (as ``results.json`` records it), with its manifest's key."""
@@ -346,7 +371,9 @@ class StageStore:
         if not path.is_file():
             raise FileNotFoundError(f"{path.parent}: no complete {stage} entry {hash} in the store {self.root}")
         manifest = json.loads(path.read_text())
-        entry = StageEntry(self.root, stage, manifest["config"], manifest["inputs"])
+        entry = StageEntry(self.root, stage, manifest["config"], manifest["inputs"], self.roots)
+        if entry.hash != hash:  # written before keys named the store relative to it: its key as written
+            entry = StageEntry(self.root, stage, manifest["config"], manifest["inputs"], roots=())
         if entry.hash != hash:
             raise ValueError(f"{path}: the manifest's key hashes to {entry.hash}, not {hash}")
         return entry
