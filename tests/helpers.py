@@ -238,3 +238,16 @@ def copy_upstream(source_root: Path, store: Path, stages: tuple[str, ...] = UPST
         if (source_root / "walt-outputs" / "store" / stage).exists():
             shutil.copytree(source_root / "walt-outputs" / "store" / stage, store / stage)
     return store
+
+
+def copy_run_entries(run_dir: Path, source_store: Path, store: Path) -> Path:
+    """Copy the entries of ``source_store`` that the finished run ``run_dir`` read or built (the paths its
+    ``stages.json`` names) into ``store``, those it does not hold yet: a store of its own that starts where
+    that run ended. Returns ``store``."""
+    import re
+
+    text = (run_dir / "stages.json").read_text()
+    for stage, name in sorted(set(re.findall(re.escape(str(source_store)) + r"/(\w+)/([0-9a-f]{16})\b", text))):
+        if not (store / stage / name).exists():
+            shutil.copytree(source_store / stage / name, store / stage / name)
+    return store

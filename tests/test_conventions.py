@@ -14,7 +14,7 @@ import torch
 import yaml
 
 from helpers import QUIET as HELPER_QUIET
-from helpers import copy_upstream, run_cli, walt_exe
+from helpers import copy_run_entries, copy_upstream, run_cli, walt_exe
 
 QUIET = ["scale=tiny", "plan.progress=false", *HELPER_QUIET]
 
@@ -41,10 +41,11 @@ def _ok(out: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def raw_run(root, tmp_path_factory) -> Path:
-    """experiment=raw through the whole chain: its run folder (results.json, stages.json)."""
-    run_dir = tmp_path_factory.mktemp("raw")
-    _ok(_run(root, "walt-train", "experiment=raw", f"hydra.run.dir={run_dir}"))
+def raw_run(root, pipeline, chain) -> Path:
+    """experiment=raw through the whole chain: its run folder (results.json, stages.json), whose entries
+    ``root``'s store holds too."""
+    run_dir = chain("raw")
+    copy_run_entries(run_dir, pipeline[0] / "walt-outputs" / "store", root / "walt-outputs" / "store")
     return run_dir
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import QUIET, copy_upstream, run_cli, walt_exe
+from helpers import QUIET, copy_run_entries, copy_upstream, run_cli, walt_exe
 
 
 def _run(cwd: Path, app: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:
@@ -38,12 +38,11 @@ def own_root(pipeline, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def test_plans(own_root, tmp_path_factory) -> Path:
-    """Plans of the tiny world's test split, by the raw planner (``walt-train experiment=raw``)."""
-    root = own_root
-    run_dir = tmp_path_factory.mktemp("raw_run")
-    out = _run(root, "walt-train", "experiment=raw", "scale=tiny", *QUIET, f"hydra.run.dir={run_dir}", timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
+def test_plans(own_root, pipeline, chain) -> Path:
+    """Plans of the tiny world's test split, by the raw planner (``walt-train experiment=raw``), whose entries
+    ``own_root``'s store then holds too."""
+    run_dir = chain("raw")
+    copy_run_entries(run_dir, pipeline[0] / "walt-outputs" / "store", own_root / "walt-outputs" / "store")
     return run_dir / "plans" / "test.npz"
 
 
