@@ -56,18 +56,6 @@ def test_popen_ddp_is_not_refused_with_a_submitit_launcher(pipeline, tmp_path):
     assert "stage data" in logs and "basic launcher" not in logs
 
 
-def _one_process(root: Path, run_dir: Path, *args: str) -> None:
-    """The reference: ``walt-train <args>`` in one process, its run folder ``run_dir``."""
-    out = subprocess.run(
-        [walt_exe("walt-train"), *args, f"hydra.run.dir={run_dir}"],
-        cwd=root,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-
-
 def _free_port() -> int:
     import socket
 
@@ -77,7 +65,7 @@ def _free_port() -> int:
 
 
 @pytest.mark.slow
-def test_two_nodes_on_localhost_run_the_chain_in_one_job_to_the_one_process_weights(pipeline, tmp_path):
+def test_two_nodes_on_localhost_run_the_chain_in_one_job_to_the_one_process_weights(pipeline, chain, tmp_path):
     """torchrun --nnodes=2 --nproc-per-node=1 (gloo, CPU), as two SLURM nodes would start one job: rank 0
     builds the stages that do not train while rank 1 waits for each entry, both ranks train the world
     model and Stage 1 together (trainer=ddp, num_nodes=2), and rank 0 alone writes the store and the
@@ -85,7 +73,7 @@ def test_two_nodes_on_localhost_run_the_chain_in_one_job_to_the_one_process_weig
     root, _ = pipeline
     exe = walt_exe("walt-train")
     common = ["experiment=walt", "scale=tiny", *QUIET]
-    _one_process(root, tmp_path / "one", *common, "stage=tokenizer")
+    one = chain("walt")  # the one-process tokenizer of the same key
     store = tmp_path / "store"
     shutil.copytree(root / "walt-outputs" / "store" / "world", store / "world")  # everything else: built here
     port, torchrun = _free_port(), str(Path(exe).parent / "torchrun")
@@ -101,7 +89,7 @@ def test_two_nodes_on_localhost_run_the_chain_in_one_job_to_the_one_process_weig
     assert (tmp_path / "node0" / "results.json").is_file() and not (tmp_path / "node1" / "results.json").exists()
     assert "rank 0 builds it; this rank waits" in outs[1]
 
-    want = json.loads((tmp_path / "one" / "stages.json").read_text())["stages"]["tokenizer"]["path"]
+    want = json.loads((one / "stages.json").read_text())["stages"]["tokenizer"]["path"]
     single = json.loads((Path(want) / "metrics.json").read_text())["metrics"]
     (entry,) = list((store / "tokenizer").glob("*/metrics.json"))
     two = json.loads(entry.read_text())["metrics"]
@@ -121,7 +109,7 @@ def _weights(entry: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_a_warned_submitit_job_checkpoints_is_requeued_and_reaches_the_uninterrupted_weights(pipeline, tmp_path):
+def test_a_warned_submitit_job_checkpoints_is_requeued_and_reaches_the_uninterrupted_weights(pipeline, chain, tmp_path):
     """SLURM's warning (submitit's USR2) reaches a local submitit job in epoch 1 of Stage 1, without step
     checkpoints: the stage writes last.ckpt after the step in progress, submitit requeues the job, and the
     requeued job resumes two batches into epoch 1, ending with the uninterrupted tokenizer's weights."""
@@ -131,7 +119,7 @@ def test_a_warned_submitit_job_checkpoints_is_requeued_and_reaches_the_uninterru
 
     root, _ = pipeline
     common = ["experiment=walt", "seed=0", "stage=tokenizer", "scale=tiny", *QUIET]
-    _one_process(root, tmp_path / "one", *common)
+    one = chain("walt")  # the uninterrupted tokenizer of the same key
     store = copy_upstream(root, tmp_path / "store")
     marker, sweep = tmp_path / "warned", tmp_path / "sweep"
     warn = f"+callbacks.warn={{_target_:helpers.WarnOnce,task:TokenizerPretraining,marker:'{marker}',batch:0}}"
@@ -146,7 +134,7 @@ def test_a_warned_submitit_job_checkpoints_is_requeued_and_reaches_the_uninterru
     assert marker.is_file() and "SIGUSR2: writing last.ckpt after this step" in logs
     assert "this job is preempted" in logs and "Requeued job" in logs  # submitit's own lines
     assert "2 batches into epoch 1" in logs  # the checkpoint written at the warning, not epoch 0's end
-    want = json.loads((tmp_path / "one" / "stages.json").read_text())["stages"]["tokenizer"]["path"]
+    want = json.loads((one / "stages.json").read_text())["stages"]["tokenizer"]["path"]
     (entry,) = [p.parent for p in (store / "tokenizer").glob("*/stage.json")]
     a, b = _weights(Path(want)), _weights(entry)
     assert a.keys() == b.keys()

@@ -184,17 +184,15 @@ def test_an_interrupted_tokenizer_resumes_to_the_same_weights(pipeline, tmp_path
 
 
 @pytest.mark.slow
-def test_two_ddp_ranks_give_the_stage_1_losses_of_one(pipeline, tmp_path):
+def test_two_ddp_ranks_give_the_stage_1_losses_of_one(pipeline, chain, tmp_path):
     """The same global batches and keyed draws: a 2-rank ddp_spawn tokenizer logs the 1-rank losses."""
     root, _ = pipeline  # the tiny world and its tokens
-    stores = {n: copy_upstream(root, tmp_path / n / "walt-outputs" / "store") for n in ("one", "two")}
-    walt_train(tmp_path / "one", "experiment=walt", "stage=tokenizer")
-    walt_train(tmp_path / "two", "experiment=walt", "stage=tokenizer", "trainer=ddp_cpu")
-
-    def metrics(store: Path) -> dict:  # a store of its own holds the one tokenizer its run built
-        (entry,) = (e for e in (store / "tokenizer").iterdir() if e.is_dir())
-        return json.loads((entry / "metrics.json").read_text())["metrics"]
-
-    one, two = metrics(stores["one"]), metrics(stores["two"])
+    single = json.loads((chain("walt") / "stages.json").read_text())["stages"]["tokenizer"]["path"]
+    store = copy_upstream(root, tmp_path / "walt-outputs" / "store")  # the trainer is not keyed: a store of its own
+    walt_train(tmp_path, "experiment=walt", "stage=tokenizer", "trainer=ddp_cpu")
+    (entry,) = (e for e in (store / "tokenizer").iterdir() if e.is_dir())
+    assert entry.name == Path(single).name  # the same key
+    one = json.loads((Path(single) / "metrics.json").read_text())["metrics"]
+    two = json.loads((entry / "metrics.json").read_text())["metrics"]
     for key in ("train/loss", "train/rec", "train/align", "val/rec", "val/align", "val/ade"):
         assert two[key] == pytest.approx(one[key], rel=1e-4, abs=1e-6), key
