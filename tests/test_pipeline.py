@@ -18,7 +18,7 @@ from hydra.utils import instantiate
 from walt._conf import config_dir
 from walt.experiments import EXPERIMENTS
 
-from helpers import copy_upstream, run_cli, walt_train
+from helpers import run_cli, walt_train
 
 EXE = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
 REPORT = shutil.which("walt-report") or str(Path(sys.executable).parent / "walt-report")
@@ -181,18 +181,3 @@ def test_an_interrupted_tokenizer_resumes_to_the_same_weights(pipeline, tmp_path
     straight, resumed = _straight_and_resumed(build, dm, tmp_path, lambda: weight_averaging(ema))
     for (name, p), q in zip(straight.named_parameters(), resumed.parameters(), strict=True):
         assert torch.allclose(p, q, atol=1e-6), name
-
-
-@pytest.mark.slow
-def test_two_ddp_ranks_give_the_stage_1_losses_of_one(pipeline, chain, tmp_path):
-    """The same global batches and keyed draws: a 2-rank ddp_spawn tokenizer logs the 1-rank losses."""
-    root, _ = pipeline  # the tiny world and its tokens
-    single = json.loads((chain("walt") / "stages.json").read_text())["stages"]["tokenizer"]["path"]
-    store = copy_upstream(root, tmp_path / "walt-outputs" / "store")  # the trainer is not keyed: a store of its own
-    walt_train(tmp_path, "experiment=walt", "stage=tokenizer", "trainer=ddp_cpu")
-    (entry,) = (e for e in (store / "tokenizer").iterdir() if e.is_dir())
-    assert entry.name == Path(single).name  # the same key
-    one = json.loads((Path(single) / "metrics.json").read_text())["metrics"]
-    two = json.loads((entry / "metrics.json").read_text())["metrics"]
-    for key in ("train/loss", "train/rec", "train/align", "val/rec", "val/align", "val/ade"):
-        assert two[key] == pytest.approx(one[key], rel=1e-4, abs=1e-6), key

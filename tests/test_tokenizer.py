@@ -248,17 +248,22 @@ def _tokenizer_entry(root: Path, objective: str) -> Path:
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["walt", "jepa"])
 def test_stage_1_from_the_command_line(experiment, pipeline, chain, tmp_path):
-    """walt in one process, jepa in two spawned DDP processes (gloo). The trainer is not part of a stage's key,
-    so the DDP run gets a store of its own: in the shared one it would reuse a tokenizer another test trained."""
+    """walt in one process, jepa in two spawned DDP processes (gloo), whose losses are the one-process jepa's:
+    the same global batches and keyed draws, SIGReg's statistics summed over the ranks. The trainer is not part
+    of a stage's key, so the DDP run gets a store of its own: in the shared one it would reuse a tokenizer
+    another test trained."""
     root, _ = pipeline
+    single = Path(json.loads((chain(experiment) / "stages.json").read_text())["stages"]["tokenizer"]["path"])
+    entry = single
     if experiment == "jepa":
         copy_upstream(root, tmp_path / "walt-outputs" / "store")
         out = walt_train(tmp_path, f"experiment={experiment}", "stage=tokenizer", "trainer=ddp_cpu")
         assert "MEMBER: 2/2" in out.stdout + out.stderr  # Lightning's line of the second rank's process group
-        root = tmp_path
-    else:
-        chain(experiment)
-    entry = _tokenizer_entry(root, experiment)
+        entry = _tokenizer_entry(tmp_path, experiment)  # its own store's one tokenizer
+        assert entry.name == single.name  # the same key
+        one, two = (json.loads((e / "metrics.json").read_text())["metrics"] for e in (single, entry))
+        for key in ("train/loss", "train/rec", "train/sigreg", "train/jepa_pred", "val/rec", "val/ade"):
+            assert two[key] == pytest.approx(one[key], rel=1e-4, abs=1e-6), key
     metrics = json.loads((entry / "metrics.json").read_text())["metrics"]
     tok = load_tokenizer(entry / "tokenizer.pt")
     assert tok.cfg.num_tokens == 2 and tok.cfg.sem_channels == 24 and float(tok.std.min()) > 0
@@ -273,8 +278,7 @@ def test_stage_1_from_the_command_line(experiment, pipeline, chain, tmp_path):
 def test_stage_1_resumes_a_build_interrupted_after_its_last_epoch(tiny_root, chain):
     """The checkpoint of the last epoch is there but nothing after it: the rerun validates it again."""
     root = tiny_root
-    chain("walt")
-    entry = _tokenizer_entry(root, "walt")
+    entry = Path(json.loads((chain("walt") / "stages.json").read_text())["stages"]["tokenizer"]["path"])
     before = json.loads((entry / "metrics.json").read_text())["metrics"]
     partial = entry.with_name(entry.name + ".partial")
     entry.rename(partial)
