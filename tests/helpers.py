@@ -81,10 +81,10 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
 
     For a command that is refused at start-up or asked for ``--help``, so never trains: a fresh interpreter
     spends 3-8 s importing torch, Lightning and Hydra before it answers, this process has them already.
-    Hydra clears its global state when a command ends; here the logging handlers a run configured are
-    closed, the loggers and the environment restored. ``HYDRA_FULL_ERROR`` is unset, as in a user's shell.
-    What a console script adds (its own interpreter, the installed script) is tested through ``subprocess``
-    elsewhere (``test_cli``)."""
+    Hydra clears its global state when a command ends (its ``GlobalHydra``, its run's ``HydraConfig``); here
+    the loggers (the handlers a run configured closed) and the environment are restored, and
+    ``HYDRA_FULL_ERROR`` is unset during the command, as in a user's shell. What a console script adds (its
+    own interpreter, the installed script) is tested through ``subprocess`` elsewhere (``test_cli``)."""
     import contextlib
     import importlib.metadata
     import io

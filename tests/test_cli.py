@@ -171,3 +171,16 @@ def test_overrides_are_closed(tmp_path, args, says):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and says in lines[0], out.stderr
     assert not (tmp_path / "walt-outputs" / "store").exists()
+
+
+def test_a_command_run_in_the_tests_process_leaves_no_state_behind(tmp_path):
+    """helpers.run_cli restores what a command changes (Hydra's run config, the loggers, the environment,
+    the working folder), so the tests after it compose and log as before."""
+    import logging
+
+    from hydra.core.hydra_config import HydraConfig
+
+    before = (HydraConfig.initialized(), logging.getLogger().handlers[:], dict(os.environ), os.getcwd())
+    out = run_cli(tmp_path, "walt-train", "experiment=walt", "stage=tokenizer", "scale=tiny")  # refused: no world
+    assert out.returncode == 2 and "is not built in" in out.stderr
+    assert (HydraConfig.initialized(), logging.getLogger().handlers, dict(os.environ), os.getcwd()) == before
