@@ -29,7 +29,8 @@ ema_decay: null             # ours, beyond the paper: the exported tokenizer (an
                             # the last step's weights. Set by the optim preset (warmup_cosine: 0.99; paper: null)
 compile: false              # torch.compile the network: not worth it on 2 CPU cores (training_precision_cpu.md)
 train:                      # the only place for Stage 1's epochs and batch size
-  epochs: 30
+  epochs: 60                # ours: 30 (the stage1_convergence criterion's epochs) leaves a round trip that costs the
+                            # planner ~1 PDMS and 5 EC points at every seed; 60 meets every target (round_trip_epochs_60.md)
   batch_size: 128           # global
   group_size: 4             # batches of groups of up to 4 consecutive scenes of a log: same-clip negatives, as
                             # the paper's flattened batch x frames (its clip length is not given; 4 is ours)
