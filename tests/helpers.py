@@ -97,7 +97,7 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
         named = logging.Logger.manager.loggerDict.values()
         return [logging.getLogger(), *(lg for lg in named if isinstance(lg, logging.Logger))]
 
-    saved = {id(lg): (lg, lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers()}
+    saved = {lg: (lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers()}
     argv, cwd_before, env = sys.argv, os.getcwd(), dict(os.environ)
     os.environ.pop("HYDRA_FULL_ERROR", None)
     out, err, code = io.StringIO(), io.StringIO(), 0
@@ -117,7 +117,7 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
         os.environ.clear()
         os.environ.update(env)
         for lg in loggers():
-            kept, level, propagate, disabled = saved.get(id(lg), (lg, [], logging.NOTSET, True, False))[1:]
+            kept, level, propagate, disabled = saved.get(lg, ([], logging.NOTSET, True, False))  # new: bare
             for handler in lg.handlers:
                 if handler not in kept:
                     handler.close()

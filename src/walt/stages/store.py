@@ -104,11 +104,9 @@ def store_relative(value: Any, roots: tuple[str, ...]) -> Any:
 class StageEntry:
     """One keyed output folder of a stage."""
 
-    def __init__(
-        self, root: Path, stage: str, config: Any, inputs: Mapping[str, str], roots: tuple[str, ...] | None = None
-    ):
+    def __init__(self, root: Path, stage: str, config: Any, inputs: Mapping[str, str], roots: tuple[str, ...]):
         self.stage = stage
-        self.config = store_relative(json.loads(canonical_json(config)), (str(root),) if roots is None else roots)
+        self.config = store_relative(json.loads(canonical_json(config)), roots)
         self.inputs = dict(sorted(inputs.items()))
         self.hash = config_hash({"stage": stage, "config": self.config, "inputs": self.inputs})
         self.path = root / stage / self.hash
@@ -373,7 +371,7 @@ class StageStore:
         manifest = json.loads(path.read_text())
         entry = StageEntry(self.root, stage, manifest["config"], manifest["inputs"], self.roots)
         if entry.hash != hash:  # written before keys named the store relative to it: its key as written
-            entry = StageEntry(self.root, stage, manifest["config"], manifest["inputs"], roots=())
+            entry = StageEntry(self.root, stage, manifest["config"], manifest["inputs"], ())
         if entry.hash != hash:
             raise ValueError(f"{path}: the manifest's key hashes to {entry.hash}, not {hash}")
         return entry
