@@ -26,12 +26,16 @@ def _sweep(root: Path, sweep: Path, *overrides: str) -> dict[tuple[str, int], di
 
 
 @pytest.mark.slow
-def test_submitit_local_runs_each_point_as_its_own_job_to_the_basic_launchers_scores(pipeline, tmp_path):
+def test_submitit_local_runs_each_point_as_its_own_job_to_the_basic_launchers_scores(pipeline, chain, tmp_path):
     """The tiny grid through hydra/launcher=submitit_local: one job (process, log folder) per point, in a
     store of its own that shares only the upstream entries, so every job trains its tokenizer and planner;
-    the scores equal the basic launcher's."""
+    the scores equal those of the same points run as plain commands in the shared store (the session's
+    chains, ``walt-train experiment=<e> scale=tiny`` at seed 0: what the basic launcher runs per point)."""
     root, _ = pipeline
-    basic = _sweep(root, tmp_path / "basic")
+    basic = {}
+    for experiment in ("raw", "walt"):
+        r = json.loads((chain(experiment) / "results.json").read_text())
+        basic[(r["experiment"], r["seeds"]["seed"])] = r
     store = copy_upstream(root, tmp_path / "store")
     sweep = tmp_path / "submitit"
     launched = _sweep(root, sweep, "hydra/launcher=submitit_local", f"paths.store={store}")

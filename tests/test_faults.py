@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_dir
 
 from walt._conf import config_dir
 
-from helpers import walt_exe
+from helpers import copy_upstream, walt_exe
 
 TESTS = Path(__file__).resolve().parent
 TIMEOUT = 300
@@ -77,7 +77,8 @@ def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weight
     uninterrupted run without workers or step checkpoints."""
     chain("walt")  # the uninterrupted run: checkpoints after each epoch only
     reference = _entries(tiny_root)
-    root = tmp_path
+    root = tmp_path  # a store of its own from the world's entries: the first run starts at the world model
+    copy_upstream(tiny_root, root / "walt-outputs" / "store", ("world", "data", "index", "bev"))
     workers = ["data.num_workers=1", "world_model.num_workers=1"]
     kills = {
         "world_model": ("WorldModelPretraining", 2, 1),
@@ -97,7 +98,7 @@ def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weight
         assert position["epoch"] == (1 if every else 0) and (position["batches"] == 3 or not every), position
         if stage == "tokenizer":  # a damaged checkpoint is named, moved aside, and the one before it used
             last.write_bytes(last.read_bytes()[:1000])
-    out = _run(root, "experiment=walt", *workers)
+    out = _run(root, "experiment=walt", *workers, "stage=planner")  # the last killed stage; the rest do not train
     assert out.returncode == 0, out.stderr[-3000:]
     logs.append(out.stdout + out.stderr)
     assert "resumes from" in logs[1] and "3 batches into epoch 1" in logs[1]  # the world model
