@@ -153,7 +153,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     planners = sorted(p.name for p in (cwd / "walt-outputs" / "store" / "planner").iterdir())
 
     # 3. a new test split: its scenes missing from the store stop the run at set-up with a count
-    out = _run(cwd, [walt_exe("walt-train"), "experiment=walt", "stage=plan", *everything])
+    out = run_cli(cwd, "walt-train", "experiment=walt", "stage=plan", *everything)  # refused at set-up: in process
     all_test, _ = _split_tokens(cwd, everything, "test")
     missing = len(all_test) - len(test_tokens)
     assert (
