@@ -23,6 +23,8 @@ from walt.eval.split import BatchScorer, metric_cache_paths
 from walt.stages.reference import load_references, split_metric_cache
 from walt.tasks.base import load_task
 
+from helpers import run_cli
+
 WALT_EVAL = shutil.which("walt-eval") or str(Path(sys.executable).parent / "walt-eval")
 
 
@@ -108,7 +110,7 @@ def test_walt_eval_scores_a_predictions_file_like_the_stage(raw_run, tmp_path):
     plans[token] = np.zeros((7, 3), dtype=np.float32)
     path.write_bytes(pickle.dumps(plans))
     cmd[1] = f"predictions={path}"
-    out = subprocess.run(cmd, cwd=raw_run, capture_output=True, text=True, timeout=600)
+    out = run_cli(raw_run, "walt-eval", *cmd[1:])  # refused before scoring: in the tests' process
     assert out.returncode != 0 and "mine.pkl" in out.stderr and token in out.stderr and "(8, 3)" in out.stderr
 
 

@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_dir
 
 from walt._conf import config_dir
 
-from helpers import copy_upstream, walt_exe
+from helpers import copy_upstream, run_cli, walt_exe
 
 TESTS = Path(__file__).resolve().parent
 TIMEOUT = 300
@@ -199,7 +199,7 @@ def test_a_damaged_token_entry_is_repaired_and_force_encodes_it_again(pipeline, 
     data = bytearray(shard.read_bytes())
     data[-3] ^= 0xFF
     shard.write_bytes(bytes(data))
-    out = _run(tmp_path, small, "experiment=raw", "stage=planner")
+    out = run_cli(tmp_path, "walt-train", small, "experiment=raw", "stage=planner", *QUIET)  # refused at set-up
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-3000:]
     assert (
         "tokens-00001.npy: checksum mismatch" in out.stderr and "run walt-cache with this run's options" in out.stderr
