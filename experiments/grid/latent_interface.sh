@@ -6,17 +6,24 @@
 # last lines report them and archive their scores (walt-report --archive) beside this study's tables.
 #
 #   bash experiments/grid/latent_interface.sh    # WALT_HOME selects the store (default ./walt-outputs)
-#   STEPS="ablation noise" bash ...              # only some steps (ablation centred noise kinematics)
+#   STEPS="ablation noise" bash ...              # only some steps (ablation noise centred kinematics)
+#   NOISES="log zero" bash ...                   # the plan-noise switches the noise step replans with
 #
 # The steps are independent sweeps over one store (its entries are locked while built), so two
 # shells may run different steps, or the same step over different experiments, at the same time.
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
-steps=${STEPS:-ablation centred noise kinematics}
+# The default steps are those the converged default's diagnostics call for (latent_interface.md §5):
+# z0 = 0 recovers 17 of walt's 19 EC points to its ceiling (ec_decomposition_converged.md), one noise per
+# log moves EC within its seed spread, so only `zero` replans; the teacher still barely tells scenes
+# apart (§1), so the centred teacher retrains; the round trip's kinematic errors are closed (its
+# ceiling's EC is within 2 points of the human's, round_trip_epochs_60.md), so the kinematic term does not.
+steps=${STEPS:-ablation noise centred}
+noises=${NOISES:-zero}
 logs=$home/logs/latent_interface
 archive=${ARCHIVE:-experiments/results/latent_interface/runs}
 sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" "$@"; }
 
-# 1. The ablation at the paper-faithful defaults: six experiments x three seeds.
+# 1. The ablation at the defaults (Stage 1 converged: warm-up + cosine, EMA 0.99, 60 epochs): six experiments x three seeds.
 has ablation && sweep ablation seed=$seeds experiment=walt,ae,raw,jepa,repa,blind
 
 # 2. Beyond the paper, each a switch (ours), its runs named by experiment_name (which only names them):
@@ -25,7 +32,7 @@ has centred && sweep centred seed=$seeds experiment=walt experiment_name=walt_ce
 #    plans whose starting noise is shared by the scenes of a log, or zero (every variant; these replan
 #    and rescore the planners of step 1; report them against raw_log_noise / raw_zero_noise);
 if has noise; then
-  for noise in log zero; do
+  for noise in $noises; do
     for e in raw ae jepa repa walt blind; do
       sweep noise_$noise/$e seed=$seeds experiment=$e experiment_name=${e}_${noise}_noise plan.noise=$noise
     done
