@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -79,7 +78,7 @@ def test_two_nodes_on_localhost_run_the_chain_in_one_job_to_the_one_process_weig
     common = ["experiment=walt", "scale=tiny", *QUIET]
     one = chain("walt")  # the one-process tokenizer of the same key
     store = tmp_path / "store"
-    shutil.copytree(root / "walt-outputs" / "store" / "world", store / "world")  # everything else: built here
+    copy_upstream(root, store, ("world", "bev", "reference"))  # no training in them; everything else: built here
     port, torchrun = _free_port(), str(Path(exe).parent / "torchrun")
     ddp = ["trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=1", "trainer.num_nodes=2"]
     procs = []
