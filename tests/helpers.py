@@ -81,8 +81,9 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
 
     For a command that is refused at start-up or asked for ``--help``, so never trains: a fresh interpreter
     spends 3-8 s importing torch, Lightning and Hydra before it answers, this process has them already.
-    Hydra clears its global state when a command ends (its ``GlobalHydra``, its run's ``HydraConfig``); here
-    the loggers (the handlers a run configured closed) and the environment are restored, and
+    Hydra clears its ``GlobalHydra`` when a command ends but leaves its run's config in ``HydraConfig`` (where
+    ``${hydra:runtime.output_dir}`` of a later compose would resolve); here that config, the loggers (the
+    handlers a run configured closed) and the environment are restored, and
     ``HYDRA_FULL_ERROR`` is unset during the command, as in a user's shell. What a console script adds (its
     own interpreter, the installed script) is tested through ``subprocess`` elsewhere (``test_cli``)."""
     import contextlib
@@ -97,7 +98,10 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
         named = logging.Logger.manager.loggerDict.values()
         return [logging.getLogger(), *(lg for lg in named if isinstance(lg, logging.Logger))]
 
+    from hydra.core.hydra_config import HydraConfig
+
     saved = {lg: (lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers()}
+    hydra_cfg = HydraConfig.instance().cfg  # a run leaves its own behind: ${hydra:...} would resolve to it
     argv, cwd_before, env = sys.argv, os.getcwd(), dict(os.environ)
     os.environ.pop("HYDRA_FULL_ERROR", None)
     out, err, code = io.StringIO(), io.StringIO(), 0
@@ -112,6 +116,7 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
                     print(stop.code, file=sys.stderr)
                 code = 1 if isinstance(stop.code, str) else int(stop.code or 0)
     finally:
+        HydraConfig.instance().cfg = hydra_cfg
         sys.argv = argv
         os.chdir(cwd_before)
         os.environ.clear()

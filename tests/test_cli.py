@@ -181,6 +181,8 @@ def test_a_command_run_in_the_tests_process_leaves_no_state_behind(tmp_path):
     from hydra.core.hydra_config import HydraConfig
 
     before = (HydraConfig.initialized(), logging.getLogger().handlers[:], dict(os.environ), os.getcwd())
+    hydra_cfg = HydraConfig.instance().cfg
     out = run_cli(tmp_path, "walt-train", "experiment=walt", "stage=tokenizer", "scale=tiny")  # refused: no world
     assert out.returncode == 2 and "is not built in" in out.stderr
     assert (HydraConfig.initialized(), logging.getLogger().handlers, dict(os.environ), os.getcwd()) == before
+    assert HydraConfig.instance().cfg is hydra_cfg  # else ${hydra:runtime.output_dir} resolves to that run's
