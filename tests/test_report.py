@@ -44,8 +44,9 @@ def test_paired_differences_skip_scenes_without_a_value_and_pair_by_seed_and_sce
     assert paired_difference(runs, "walt", "v1_pdms", 200, 0, baseline="ae") is None
 
 
-def _store_run(tmp_path: Path, experiment: str, seed: int, rows: list[tuple]) -> Path:
-    """A run folder with a results.json whose eval entry (with its scenes.csv) lies in a store."""
+def _store_run(tmp_path: Path, experiment: str, seed: int, rows: list[tuple], tag: str = "") -> Path:
+    """A run folder with a results.json whose eval entry (with its scenes.csv) lies in a store (``tag``: another
+    entry and run folder of the same experiment and seed)."""
     from walt.eval.score import TABLE_COLUMNS
     from walt.stages.store import StageStore
 
@@ -57,7 +58,7 @@ def _store_run(tmp_path: Path, experiment: str, seed: int, rows: list[tuple]) ->
             w.writerow(("token", "log_name", "v1_pdms", "v2_epdms", "v2_ec"))
             w.writerows((t, log, p, p, ec) for t, log, p, ec in rows)
 
-    entry = store.entry("eval", {"run": experiment, "seed": seed}, {}).ensure(make)
+    entry = store.entry("eval", {"run": experiment, "seed": seed} | ({"tag": tag} if tag else {}), {}).ensure(make)
     data = {
         "schema": 1,
         "experiment": experiment,
@@ -68,7 +69,7 @@ def _store_run(tmp_path: Path, experiment: str, seed: int, rows: list[tuple]) ->
         "eval": {"split": "test", "scenes": len(rows)},
         "config": {"paths": {"store": str(store.root)}},
     }
-    run = tmp_path / "sweep" / f"{experiment}_{seed}"
+    run = tmp_path / "sweep" / f"{experiment}_{seed}{tag}"
     run.mkdir(parents=True)
     (run / "results.json").write_text(json.dumps(data))
     return run
@@ -97,6 +98,28 @@ def test_an_archived_sweep_reports_the_same_without_its_store(tmp_path):
     assert report(tmp_path / "archive", n_boot=200).split("\n", 1)[1] == before.split("\n", 1)[1]  # title: the root
     again = archived[-1].archive(tmp_path / "again")  # an archived run archives to the same bytes
     assert (again / "scenes.csv.gz").read_bytes() == first
+
+
+def test_a_rerun_that_reused_every_entry_keeps_the_archived_record_and_other_entries_replace_it(tmp_path):
+    """The archived results.json holds what building the entries cost (its stage seconds); a later run of the
+    same stage hashes reused them and spent nothing, so it leaves the record alone. Other hashes replace it."""
+    from walt.stages.results import read_results
+
+    run = _store_run(tmp_path, "walt", 0, [("a", "log0", 0.5, 0.5)])
+    built = json.loads((run / "results.json").read_text()) | {"stage_seconds": {"eval": 46.0}}
+    (run / "results.json").write_text(json.dumps(built))
+    (record,) = read_results(run)
+    folder = record.archive(tmp_path / "archive")
+    reused = json.loads((run / "results.json").read_text()) | {"stage_seconds": {"eval": 0.1}}
+    (run / "results.json").write_text(json.dumps(reused))
+    (rerun,) = read_results(run)
+    assert rerun.archive(tmp_path / "archive") == folder
+    assert json.loads((folder / "results.json").read_text())["stage_seconds"] == {"eval": 46.0}
+    other = _store_run(tmp_path, "walt", 0, [("a", "log0", 1.0, 1.0)], tag="b")  # another eval entry
+    (changed,) = read_results(other)
+    changed.archive(tmp_path / "archive")
+    assert json.loads((folder / "results.json").read_text())["stage_hashes"] == changed["stage_hashes"]
+    assert rerun["stage_hashes"] != changed["stage_hashes"]
 
 
 def test_a_switch_is_paired_with_each_variant_without_it(tmp_path):

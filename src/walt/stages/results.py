@@ -166,10 +166,17 @@ class RunResult(dict):
     def archive(self, dest: str | Path) -> Path:
         """Copy what ``walt-report`` reads of this run to ``dest/<experiment>/seed<seed>/``: its
         ``results.json`` and its per-scene scores as ``scenes.csv.gz``, so a sweep's scores outlive
-        its store (commit them, share them, report them beside new sweeps). Returns that folder."""
+        its store (commit them, share them, report them beside new sweeps). Returns that folder.
+
+        A run whose stage hashes are those already archived there reused that run's entries: the same
+        scores, but stage seconds near zero. The archived record, which holds what building them cost,
+        is kept; a run of other entries replaces it."""
         from walt.utils.io import atomic_open, atomic_write_json
 
         out = Path(dest) / str(self.experiment) / f"seed{self.seed}"
+        kept = out / "results.json"
+        if kept.is_file() and json.loads(kept.read_text()).get("stage_hashes") == self.get("stage_hashes"):
+            return out
         out.mkdir(parents=True, exist_ok=True)
         source = self.scenes
         with atomic_open(out / ARCHIVED_SCENES, "wb") as raw:
