@@ -8,6 +8,7 @@
 #   bash experiments/grid/latent_interface.sh    # WALT_HOME selects the store (default ./walt-outputs)
 #   STEPS="ablation noise" bash ...              # only some steps (ablation noise centred kinematics)
 #   NOISES="log zero" bash ...                   # the plan-noise switches the noise step replans with
+#   SEEDS=3,4 EXPERIMENTS=raw,walt,ae,jepa STEPS=ablation bash ...  # more seeds of some experiments
 #
 # The steps are independent sweeps over one store (its entries are locked while built), so two
 # shells may run different steps, or the same step over different experiments, at the same time.
@@ -19,12 +20,13 @@ source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 # ceiling's EC is within 2 points of the human's, round_trip_epochs_60.md), so the kinematic term does not.
 steps=${STEPS:-ablation noise centred}
 noises=${NOISES:-zero}
+experiments=${EXPERIMENTS:-walt,ae,raw,jepa,repa,blind}
 logs=$home/logs/latent_interface
 archive=${ARCHIVE:-experiments/results/latent_interface/runs}
 sweep() { local dir=$1; shift; $train -m "hydra.sweep.dir=$logs/$dir" "$@"; }
 
 # 1. The ablation at the defaults (Stage 1 converged: warm-up + cosine, EMA 0.99, 60 epochs): six experiments x three seeds.
-has ablation && sweep ablation seed=$seeds experiment=walt,ae,raw,jepa,repa,blind
+has ablation && sweep ablation seed=$seeds experiment=$experiments
 
 # 2. Beyond the paper, each a switch (ours), its runs named by experiment_name (which only names them):
 #    the centred teacher (walt only: the other objectives have no teacher);
