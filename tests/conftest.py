@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+import helpers
 from helpers import walt_train, write_toy_logs
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -16,9 +17,11 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     # `make test` runs one worker per core: a worker's own torch work (the in-process trainings) runs one
     # thread, so it does not wait on threads the other worker's commands hold (with two, a planner-overfit
     # test took 16-71 s instead of 6; the whole suite 1020 s instead of 810, one run each on 2 cores).
-    # The commands a test starts keep torch's default: they run while their worker waits.
+    # The commands a test starts keep torch's default: they run while their worker waits. So does one run in
+    # this process (helpers.run_cli), whose results must equal those of a command run in a process of its own.
     import torch
 
+    helpers.COMMAND_THREADS = torch.get_num_threads()
     torch.set_num_threads(1)
 
 TRAIN_LOGS = [f"train_{i:02d}" for i in range(6)]

@@ -64,32 +64,47 @@ def walt_exe(name: str) -> str:
     return shutil.which(name) or str(Path(sys.executable).parent / name)
 
 
-def walt_train(root: Path, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+def walt_train(root: Path, *args: str, process: bool = False, timeout: int = 600) -> subprocess.CompletedProcess:
     """Run ``walt-train stage=all <args> scale=tiny`` quietly in ``root`` (its store is ``root/walt-outputs``);
-    a ``stage=`` in ``args`` runs that stage instead. Returns the finished command (its output)."""
-    exe = walt_exe("walt-train")
+    a ``stage=`` in ``args`` runs that stage instead. Returns the finished command (its output). It runs in
+    this process (``run_cli``), or with ``process`` in one of its own (a command that starts processes of
+    its own from ``sys.argv``: Lightning's DDP launcher)."""
     quiet = ["world.progress=false", "world_model.progress=false", "data.progress=false"]
-    cmd = [exe, "stage=all", *args, "scale=tiny", *quiet, "trainer.enable_progress_bar=false"]
-    out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=timeout)
+    args = ("stage=all", *args, "scale=tiny", *quiet, "trainer.enable_progress_bar=false")
+    if process:
+        cmd = [walt_exe("walt-train"), *args]
+        out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=timeout)
+    else:
+        out = run_cli(root, "walt-train", *args)
     assert out.returncode == 0, out.stderr[-3000:]
     return out
+
+
+COMMAND_THREADS: int | None = None  # torch's threads in a fresh process, where conftest limits this one's
 
 
 def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
     """``app`` (a ``walt-*`` console script) run in this process on ``args`` from ``cwd``: its entry point's
     ``main()`` with ``sys.argv`` set, stdout and stderr captured, the exit code from its ``SystemExit``.
 
-    For a command that is refused at start-up or asked for ``--help``, so never trains: a fresh interpreter
-    spends 3-8 s importing torch, Lightning and Hydra before it answers, this process has them already.
-    Hydra clears its ``GlobalHydra`` when a command ends but leaves its run's config in ``HydraConfig`` (where
-    ``${hydra:runtime.output_dir}`` of a later compose would resolve); here that config, the loggers (the
-    handlers a run configured closed) and the environment are restored, and
+    For any command that needs no process of its own (one that is not killed or signalled, starts no DDP
+    ranks, and whose test does not read what Lightning prints): a fresh interpreter spends 3-8 s importing
+    torch, Lightning and Hydra before it starts, this process has them already. The command runs with a fresh
+    process's torch threads (``COMMAND_THREADS``), so what it trains equals what the same command trains in
+    a process of its own. A command leaves state a later one would see, so it is put back: Hydra's run
+    config in ``HydraConfig`` (where ``${hydra:runtime.output_dir}`` of a later compose would resolve; Hydra
+    clears only its ``GlobalHydra``), the loggers (the handlers a run configured closed), the environment,
+    ``sys.path`` and the modules imported from ``cwd`` (an external world model's module beside the command),
+    the random generators a run seeds, torch's deterministic-algorithms switch and its thread count.
     ``HYDRA_FULL_ERROR`` is unset during the command, as in a user's shell. What a console script adds (its
     own interpreter, the installed script) is tested through ``subprocess`` elsewhere (``test_cli``)."""
     import contextlib
     import importlib.metadata
     import io
     import logging
+    import random
+
+    import torch
 
     (entry,) = importlib.metadata.entry_points(group="console_scripts", name=app)
     main = entry.load()
@@ -103,10 +118,14 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
     saved = {lg: (lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers()}
     hydra_cfg = HydraConfig.instance().cfg  # a run leaves its own behind: ${hydra:...} would resolve to it
     argv, cwd_before, env = sys.argv, os.getcwd(), dict(os.environ)
+    path, modules, here = sys.path[:], set(sys.modules), str(Path(cwd).resolve())
+    rng = random.getstate(), np.random.get_state(), torch.random.get_rng_state()
+    deterministic, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
     os.environ.pop("HYDRA_FULL_ERROR", None)
     out, err, code = io.StringIO(), io.StringIO(), 0
     try:
         sys.argv = [walt_exe(app), *args]
+        torch.set_num_threads(COMMAND_THREADS or threads)
         os.chdir(cwd)
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             try:
@@ -117,7 +136,14 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
                 code = 1 if isinstance(stop.code, str) else int(stop.code or 0)
     finally:
         HydraConfig.instance().cfg = hydra_cfg
+        random.setstate(rng[0]), np.random.set_state(rng[1]), torch.random.set_rng_state(rng[2])
+        torch.use_deterministic_algorithms(deterministic)
+        torch.set_num_threads(threads)
         sys.argv = argv
+        sys.path[:] = path
+        for name in set(sys.modules) - modules:
+            if str(getattr(sys.modules[name], "__file__", None) or "").startswith(here):
+                del sys.modules[name]
         os.chdir(cwd_before)
         os.environ.clear()
         os.environ.update(env)

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -74,13 +71,13 @@ def test_the_figure_is_drawn(tmp_path):
 @pytest.mark.slow
 def test_walt_analyze_on_a_tiny_run(tiny_root, chain):
     import json
-    import subprocess
+
+    from helpers import run_cli
 
     root = tiny_root
     chain("walt")
     logs = root / "walt-outputs" / "logs"
-    exe = Path(sys.executable).parent / "walt-analyze"
-    out = subprocess.run([str(exe), str(logs), "--samples", "100"], capture_output=True, text=True, timeout=600)
+    out = run_cli(root, "walt-analyze", str(logs), "--samples", "100")
     assert out.returncode == 0, out.stderr[-3000:]
     png = logs / "analysis" / "representation.png"
     assert png.stat().st_size > 10_000 and (logs / "analysis" / "representation.md").read_text().count("|") > 10

@@ -35,6 +35,11 @@ def root(pipeline, tmp_path_factory) -> Path:
     return root
 
 
+def _cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
+    """``_run`` in this process (``helpers.run_cli``): for a command that needs no process of its own."""
+    return run_cli(cwd, app, *args, *QUIET)
+
+
 def _ok(out: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
     assert out.returncode == 0, out.stderr[-3000:]
     return out
@@ -55,7 +60,7 @@ def _stages(run_dir: Path) -> dict:
 
 def test_walt_eval_with_ckpt_path_scores_that_planner_and_names_it(root, raw_run, tmp_path):
     ckpt = Path(_stages(raw_run)["planner"]["path"]) / "checkpoints" / "last.ckpt"
-    _ok(_run(root, "walt-eval", f"ckpt_path={ckpt}", f"hydra.run.dir={tmp_path}"))
+    _ok(_cli(root, "walt-eval", f"ckpt_path={ckpt}", f"hydra.run.dir={tmp_path}"))
     given, trained = (json.loads((d / "results.json").read_text()) for d in (tmp_path, raw_run))
     assert given["pdms"] == trained["pdms"] and given["epdms"] == trained["epdms"]  # the same planner's plans
     assert given["checkpoint"]["path"] == str(ckpt) and given["checkpoint"]["use"] == "planner"
@@ -67,7 +72,7 @@ def test_ckpt_path_fine_tunes_a_planner_from_the_checkpoints_weights(root, raw_r
     trained = Path(_stages(raw_run)["planner"]["path"])
     ckpt = trained / "checkpoints" / "last.ckpt"
     args = ["experiment=raw", "stage=planner", f"ckpt_path={ckpt}", "planner.optim.lr=1e-30", "planner.train.epochs=1"]
-    _ok(_run(root, "walt-train", *args, f"hydra.run.dir={tmp_path}"))
+    _ok(_cli(root, "walt-train", *args, f"hydra.run.dir={tmp_path}"))
     tuned = Path(_stages(tmp_path)["planner"]["path"])
     assert tuned != trained and len(json.loads((tuned / "stage.json").read_text())["inputs"]["init"]) == 64
     a = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
@@ -89,14 +94,15 @@ def test_debug_fdr_runs_the_chain_on_one_batch_into_entries_a_normal_run_never_r
     """`+trainer.fast_dev_run=true` is refused (its entry would pass for a finished one); `debug=fdr` trains
     one batch per stage into entries keyed and marked as debug, and the normal run of the same seed trains
     its own tokenizer for its epochs."""
-    _ok(_run(root, "walt-train", "experiment=walt", "debug=fdr", "seed=6", f"hydra.run.dir={tmp_path / 'fdr'}"))
+    fdr = _ok(_cli(root, "walt-train", "experiment=walt", "debug=fdr", "seed=6", f"hydra.run.dir={tmp_path / 'fdr'}"))
+    assert "fast_dev_run" in fdr.stdout  # Lightning's line, which the normal run below must not print
     debug = _stages(tmp_path / "fdr")
     for stage in ("world_model", "tokenizer", "planner"):
         entry = Path(debug[stage]["path"])
         assert json.loads((entry / "stage.json").read_text())["config"]["debug"]["name"] == "fdr", stage
         assert json.loads((entry / "metrics.json").read_text())["debug"]["trainer"]["fast_dev_run"] is True
     normal = _ok(
-        _run(root, "walt-train", "experiment=walt", "seed=6", "stage=tokenizer", f"hydra.run.dir={tmp_path / 'n'}")
+        _cli(root, "walt-train", "experiment=walt", "seed=6", "stage=tokenizer", f"hydra.run.dir={tmp_path / 'n'}")
     )
     tokenizer = Path(_stages(tmp_path / "n")["tokenizer"]["path"])
     assert tokenizer != Path(debug["tokenizer"]["path"]) and "fast_dev_run" not in normal.stdout
@@ -125,7 +131,7 @@ def test_logger_wandb_and_mlflow_write_their_runs_offline(root, tmp_path, logger
 def test_hparams_search_returns_the_metric_the_optuna_sweeper_minimises(root, tmp_path):
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the sweep extra (pip install walt[sweep])")
     args = ["hparams_search=optuna", "experiment=raw", "hydra.sweeper.n_trials=2", "planner.train.epochs=1"]
-    _ok(_run(root, "walt-train", *args, f"hydra.sweep.dir={tmp_path}", timeout=900))
+    _ok(_cli(root, "walt-train", *args, f"hydra.sweep.dir={tmp_path}"))
     trials = [json.loads(p.read_text()) for p in tmp_path.glob("*/results.json")]
     best = yaml.safe_load((tmp_path / "optimization_results.yaml").read_text())
     assert len(trials) == 2 and best["best_value"] == min(t["open_loop"]["val"]["ade"] for t in trials)

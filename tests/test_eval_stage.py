@@ -8,8 +8,6 @@ import math
 import os
 import pickle
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import lightning as L
@@ -24,8 +22,6 @@ from walt.stages.reference import load_references, split_metric_cache
 from walt.tasks.base import load_task
 
 from helpers import run_cli
-
-WALT_EVAL = shutil.which("walt-eval") or str(Path(sys.executable).parent / "walt-eval")
 
 
 def _cfg(root: Path, *overrides: str):
@@ -99,8 +95,8 @@ def test_walt_eval_scores_a_predictions_file_like_the_stage(raw_run, tmp_path):
     path.write_bytes(pickle.dumps(plans))
     shutil.copyfile(npz, tmp_path / "theirs.npz")
     for name, file in (("mine", path), ("theirs", tmp_path / "theirs.npz")):  # a pickle and a plans .npz
-        cmd = [WALT_EVAL, f"predictions={file}", "version=v1", "scale=tiny", "eval.baselines=[]", "eval.progress=false"]
-        out = subprocess.run(cmd, cwd=raw_run, capture_output=True, text=True, timeout=600)
+        cmd = [f"predictions={file}", "version=v1", "scale=tiny", "eval.baselines=[]", "eval.progress=false"]
+        out = run_cli(raw_run, "walt-eval", *cmd)
         assert out.returncode == 0, out.stderr[-3000:]
         (mine,) = _summaries(raw_run)[name]
         summary = json.loads((mine / "summary.json").read_text())
@@ -109,8 +105,8 @@ def test_walt_eval_scores_a_predictions_file_like_the_stage(raw_run, tmp_path):
     token = next(iter(plans))
     plans[token] = np.zeros((7, 3), dtype=np.float32)
     path.write_bytes(pickle.dumps(plans))
-    cmd[1] = f"predictions={path}"
-    out = run_cli(raw_run, "walt-eval", *cmd[1:])  # refused before scoring: in the tests' process
+    cmd[0] = f"predictions={path}"
+    out = run_cli(raw_run, "walt-eval", *cmd)  # refused before scoring
     assert out.returncode != 0 and "mine.pkl" in out.stderr and token in out.stderr and "(8, 3)" in out.stderr
 
 

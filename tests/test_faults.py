@@ -98,7 +98,7 @@ def test_a_job_killed_in_each_training_stage_resumes_to_the_uninterrupted_weight
         assert position["epoch"] == (1 if every else 0) and (position["batches"] == 3 or not every), position
         if stage == "tokenizer":  # a damaged checkpoint is named, moved aside, and the one before it used
             last.write_bytes(last.read_bytes()[:1000])
-    out = _run(root, "experiment=walt", *workers, "stage=planner")  # the last killed stage; the rest do not train
+    out = run_cli(root, "walt-train", "experiment=walt", *workers, "stage=planner", *QUIET)  # the last killed stage
     assert out.returncode == 0, out.stderr[-3000:]
     logs.append(out.stdout + out.stderr)
     assert "resumes from" in logs[1] and "3 batches into epoch 1" in logs[1]  # the world model
@@ -174,7 +174,7 @@ def test_non_finite_tokens_stop_training_with_a_named_error_and_nothing_is_final
     np.save(store / shard["file"], rows)
     shard["sha256"] = sha256_file(store / shard["file"])
     (store / "manifest.json").write_text(json.dumps(manifest))
-    out = _run(tmp_path, "experiment=raw", "stage=planner")
+    out = run_cli(tmp_path, "walt-train", "experiment=raw", "stage=planner", *QUIET)
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-3000:]
     assert "LatentPlanner: the training loss is nan at epoch 0" in out.stderr and "walt-cache verify" in out.stderr
     assert not planner_entry(cfg.paths.store, cfg).is_complete()
@@ -188,7 +188,7 @@ def test_a_damaged_token_entry_is_repaired_and_force_encodes_it_again(pipeline, 
     for stage in ("world", "bev", "world_model", "data"):
         shutil.copytree(source / "walt-outputs" / "store" / stage, tmp_path / "walt-outputs" / "store" / stage)
     small = "tokens.shard_rows=64"
-    out = _run(tmp_path, small, app="walt-cache")
+    out = run_cli(tmp_path, "walt-cache", small, *QUIET)
     assert out.returncode == 0, out.stderr[-3000:]
     (store,) = [p for p in (tmp_path / "walt-outputs" / "store" / "tokens").iterdir() if p.is_dir()]
     built = {p.name: p.read_bytes() for p in store.glob("tokens-*.npy")} | {
@@ -204,14 +204,14 @@ def test_a_damaged_token_entry_is_repaired_and_force_encodes_it_again(pipeline, 
     assert (
         "tokens-00001.npy: checksum mismatch" in out.stderr and "run walt-cache with this run's options" in out.stderr
     )
-    out = _run(tmp_path, small, app="walt-cache")
+    out = run_cli(tmp_path, "walt-cache", small, *QUIET)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "repairing it: the 64 rows before the damage are kept" in out.stdout + out.stderr
     again = {p.name: p.read_bytes() for p in store.glob("tokens-*.npy")} | {
         "manifest": (store / "manifest.json").read_bytes()
     }
     assert again == built and not store.with_name(store.name + ".partial").exists()
-    out = _run(tmp_path, small, "--force", app="walt-cache")
+    out = run_cli(tmp_path, "walt-cache", small, "--force", *QUIET)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "every scene is encoded again" in out.stdout + out.stderr
     forced = {p.name: p.read_bytes() for p in store.glob("tokens-*.npy")} | {

@@ -18,7 +18,7 @@ from walt.data.token_store import TokenStore
 from walt.eval.predictions import load_predictions
 from walt.world_model.external import encoder_inputs, load_encoder
 
-from helpers import navsim_stand_ins, run_cli, walt_exe
+from helpers import navsim_stand_ins, run_cli
 
 TOY_WORLD_MODEL = '''
 """A toy external world model: 16 tokens (a 4 x 4 grid) of width 16 from the past poses and ego status."""
@@ -115,7 +115,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     first, everything = _real_path(logs, store, names[:3]), _real_path(logs, store)
 
     # 1. walt-cache: every scene of every split, in index order, into a verified store
-    out = _run(cwd, [walt_exe("walt-cache"), *first])
+    out = run_cli(cwd, "walt-cache", *first)
     assert out.returncode == 0, out.stderr[-3000:]
     test_tokens, dm = _split_tokens(cwd, first, "test")
     stored = TokenStore(store, "toy-1")
@@ -134,7 +134,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     assert stored.grid == (4, 4) and stored.manifest["world_model"] == {"name": "toy", "config_hash": "toy-1"}
 
     # 2. Stage 1 and Stage 2 on it (no val split), ending with plans of the test split and no closed-loop score
-    out = _run(cwd, [walt_exe("walt-train"), "experiment=walt", *first])
+    out = run_cli(cwd, "walt-train", "experiment=walt", *first)
     assert out.returncode == 0, out.stderr[-3000:]
     results = _latest_results(cwd)
     assert {"tokenizer", "planner", "plan"} <= set(results["stage_hashes"]) and "eval" not in results
@@ -142,7 +142,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     assert results["pdms"] is None and results["epdms"] is None  # explicitly not scored, not left out
     assert "trained (no val split configured)" in out.stdout and "nan" not in out.stdout
     run_dir = Path(_latest_results_path(cwd)).parent
-    out = _run(cwd, [walt_exe("walt-analyze"), str(run_dir), "--samples", "50"])  # real logs, external tokens
+    out = run_cli(cwd, "walt-analyze", str(run_dir), "--samples", "50")  # real logs, external tokens
     assert out.returncode == 0, out.stderr[-3000:]
     assert "plans: not drawn: the qualitative plans and correspondence maps draw the embedded" in out.stdout
     assert (run_dir / "analysis" / "representation.png").is_file()
@@ -153,7 +153,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     planners = sorted(p.name for p in (cwd / "walt-outputs" / "store" / "planner").iterdir())
 
     # 3. a new test split: its scenes missing from the store stop the run at set-up with a count
-    out = run_cli(cwd, "walt-train", "experiment=walt", "stage=plan", *everything)  # refused at set-up: in process
+    out = run_cli(cwd, "walt-train", "experiment=walt", "stage=plan", *everything)  # refused at set-up
     all_test, _ = _split_tokens(cwd, everything, "test")
     missing = len(all_test) - len(test_tokens)
     assert (
@@ -162,12 +162,12 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     assert "Traceback" not in out.stderr
     # walt-cache extends the store with exactly those scenes, leaving the stored rows as they were
     before = stored.read(np.arange(len(stored))).copy()
-    out = _run(cwd, [walt_exe("walt-cache"), *everything])
+    out = run_cli(cwd, "walt-cache", *everything)
     assert out.returncode == 0, out.stderr[-3000:]
     grown = TokenStore(store, "toy-1")
     assert len(grown) == len(stored) + missing and np.array_equal(grown.read(np.arange(len(stored))), before)
     # and the same planner (the test split is not part of its key) plans the whole new split
-    out = _run(cwd, [walt_exe("walt-train"), "experiment=walt", "stage=plan", *everything])
+    out = run_cli(cwd, "walt-train", "experiment=walt", "stage=plan", *everything)
     assert out.returncode == 0, out.stderr[-3000:]
     assert sorted(p.name for p in (cwd / "walt-outputs" / "store" / "planner").iterdir()) == planners
     results = _latest_results(cwd)

@@ -4,9 +4,6 @@ resume, sweeps with walt-report, and stage reuse (tiny scale, one shared tiny wo
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import lightning as L
@@ -19,9 +16,6 @@ from walt._conf import config_dir
 from walt.experiments import EXPERIMENTS
 
 from helpers import run_cli, walt_train
-
-EXE = shutil.which("walt-train") or str(Path(sys.executable).parent / "walt-train")
-REPORT = shutil.which("walt-report") or str(Path(sys.executable).parent / "walt-report")
 
 
 @pytest.fixture(scope="module")
@@ -88,12 +82,12 @@ def test_a_second_run_trains_nothing(root, chain):
 @pytest.mark.slow
 def test_a_sweep_and_walt_report(root):
     sweep = root / "sweep"
-    cmd = [EXE, "-m", "experiment=raw,blind", "seed=0,1", "scale=tiny", f"hydra.sweep.dir={sweep}"]
-    cmd += ["trainer.enable_progress_bar=false", "eval.progress=false", "data.progress=false"]
-    out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=900)
+    args = ["-m", "experiment=raw,blind", "seed=0,1", "scale=tiny", f"hydra.sweep.dir={sweep}"]
+    args += ["trainer.enable_progress_bar=false", "eval.progress=false", "data.progress=false"]
+    out = run_cli(root, "walt-train", *args)
     assert out.returncode == 0, out.stderr[-3000:]
     assert len(list(sweep.glob("*/results.json"))) == 4
-    out = subprocess.run([REPORT, str(sweep), "--bootstrap", "200"], capture_output=True, text=True, timeout=300)
+    out = run_cli(root, "walt-report", str(sweep), "--bootstrap", "200")
     assert out.returncode == 0, out.stderr[-3000:]
     text = (sweep / "report.md").read_text()
     assert "Table 3" in text and "Table 2" in text and "| raw | 2 |" in text and "| blind | 2 |" in text
@@ -101,11 +95,8 @@ def test_a_sweep_and_walt_report(root):
         "| human |" in text and "Paired difference to raw" in text and "| blind | raw | 2 | " in text.split("Paired")[1]
     )
     assert "Δ EC" in text and "half-width" in text
-    out = subprocess.run(  # the same runs against another baseline, from two roots
-        [REPORT, str(sweep), str(root / "nothing-here"), "--baseline", "blind", "--out", str(root / "b.md")],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    out = run_cli(  # the same runs against another baseline, from two roots
+        root, "walt-report", str(sweep), str(root / "nothing-here"), "--baseline", "blind", "--out", str(root / "b.md")
     )
     assert out.returncode == 0, out.stderr[-3000:]
     paired = (root / "b.md").read_text().split("Paired difference to blind")[1]

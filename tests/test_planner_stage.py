@@ -58,7 +58,7 @@ def test_stage_2_from_the_command_line(experiment, pipeline, chain, tmp_path):
     if extra:  # DDP: a store of its own, or the run would reuse the planner another test trained (not keyed)
         root = tmp_path / "ddp"
         copy_upstream(shared, root / "walt-outputs" / "store")
-        out = walt_train(root, f"experiment={experiment}", "stage=planner", *extra)
+        out = walt_train(root, f"experiment={experiment}", "stage=planner", *extra, process=True)
         assert "MEMBER: 2/2" in out.stdout + out.stderr  # Lightning's line of the second rank's process group
     else:
         chain(experiment)

@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import subprocess
-import sys
 from collections import Counter
 from pathlib import Path
 
@@ -386,19 +382,12 @@ def test_observation_follows_navsims_rules():
 
 @pytest.mark.slow
 def test_walt_synth_from_another_folder(tmp_path):
-    exe = shutil.which("walt-synth") or str(Path(sys.executable).parent / "walt-synth")
-    env = {**os.environ}
-    bad = subprocess.run([exe, "world.logs.train=-2"], cwd=tmp_path, capture_output=True, text=True, env=env)
+    from helpers import run_cli
+
+    bad = run_cli(tmp_path, "walt-synth", "world.logs.train=-2")
     assert bad.returncode != 0 and "world.logs.train must be an integer >= 0" in bad.stderr
     assert not (tmp_path / "walt-outputs" / "store" / "world").exists()  # failed before any work
-    out = subprocess.run(
-        [exe, "scale=tiny", "preview=2", "world.progress=false"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-    )
+    out = run_cli(tmp_path, "walt-synth", "scale=tiny", "preview=2", "world.progress=false")
     assert out.returncode == 0, out.stderr[-3000:]
     (entry,) = [p for p in (tmp_path / "walt-outputs" / "store" / "world").iterdir() if p.is_dir()]
     summary = json.loads((entry / "world.json").read_text())

@@ -8,9 +8,6 @@ import json
 import os
 import pickle
 import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,9 +16,6 @@ import torch
 from walt.data.token_store import TokenStore, TokenStoreError, pool_tokens
 from walt.data.token_store_writer import TokenStoreWriter, write_token_store
 from walt.world_model.external import import_navsim_cache, read_feature_file
-
-EXE = Path(sys.executable).parent
-
 
 # ---------------------------------------------------------------------------------------------- token store
 
@@ -326,16 +320,17 @@ def test_datamodule_serves_the_stores_tokens(pipeline):
 
 def test_walt_cache_verify(pipeline, tmp_path):
     root, record = pipeline
-    exe = shutil.which("walt-cache") or str(EXE / "walt-cache")
+    from helpers import run_cli
+
     copy = tmp_path / "store"
     shutil.copytree(record["stages"]["tokens"]["path"], copy)
-    ok = subprocess.run([exe, "verify", str(copy)], capture_output=True, text=True)
+    ok = run_cli(tmp_path, "walt-cache", "verify", str(copy))
     assert ok.returncode == 0 and "every checksum matches" in ok.stdout
     shard = copy / "tokens-00000.npy"
     data = bytearray(shard.read_bytes())
     data[-1] ^= 0x01
     shard.write_bytes(bytes(data))
-    bad = subprocess.run([exe, "verify", str(copy)], capture_output=True, text=True)
+    bad = run_cli(tmp_path, "walt-cache", "verify", str(copy))
     assert bad.returncode != 0 and "tokens-00000.npy: checksum mismatch" in bad.stderr
 
 

@@ -257,7 +257,7 @@ def test_stage_1_from_the_command_line(experiment, pipeline, chain, tmp_path):
     entry = single
     if experiment == "jepa":
         copy_upstream(root, tmp_path / "walt-outputs" / "store")
-        out = walt_train(tmp_path, f"experiment={experiment}", "stage=tokenizer", "trainer=ddp_cpu")
+        out = walt_train(tmp_path, f"experiment={experiment}", "stage=tokenizer", "trainer=ddp_cpu", process=True)
         assert "MEMBER: 2/2" in out.stdout + out.stderr  # Lightning's line of the second rank's process group
         entry = _tokenizer_entry(tmp_path, experiment)  # its own store's one tokenizer
         assert entry.name == single.name  # the same key

@@ -140,7 +140,7 @@ def test_an_external_world_model_without_its_store_is_named_before_any_stage_run
 
 
 def test_plans_without_scores_on_the_embedded_world_say_which_stage_scores_them(own_root, test_plans, tmp_path):
-    out = _run(
+    out = run_cli(
         own_root, "walt-train", "experiment=raw", "stage=plan", "scale=tiny", *QUIET, f"hydra.run.dir={tmp_path}"
     )
     assert out.returncode == 0, out.stderr[-3000:]
@@ -149,7 +149,9 @@ def test_plans_without_scores_on_the_embedded_world_say_which_stage_scores_them(
 
 
 def test_fewer_previews_than_asked_say_why(own_root, tmp_path):
-    out = _run(own_root, "walt-synth", "preview=8", "scale=tiny", "world.progress=false", f"hydra.run.dir={tmp_path}")
+    out = run_cli(
+        own_root, "walt-synth", "preview=8", "scale=tiny", "world.progress=false", f"hydra.run.dir={tmp_path}"
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert "6 previews in" in out.stdout and "(one per log: split val has 6 logs)" in out.stdout
     assert len(list((tmp_path / "preview").glob("*.png"))) == 6
