@@ -41,6 +41,25 @@ def test_primary_config_defaults(tmp_path):
     assert OmegaConf.select(cfg, "experiment") is None
 
 
+def test_progress_switches_do_not_name_a_sweeps_run_folders(tmp_path):
+    """A sweep's run folders are named by its overrides (override_dirname): a progress bar switched off is not
+    part of what a run is, so every ``*.progress`` of the config is left out of the name."""
+    cfg = _compose(tmp_path)
+    plain = OmegaConf.to_container(cfg, resolve=False)
+    plain.pop("hydra")
+
+    def progress_keys(node, prefix=""):
+        for key, value in node.items():
+            if isinstance(value, dict):
+                yield from progress_keys(value, f"{prefix}{key}.")
+            elif key == "progress":
+                yield prefix + key
+
+    keys = sorted(progress_keys(plain))
+    assert "plan.progress" in keys and "eval.progress" in keys
+    assert set(keys) <= set(cfg.hydra.job.config.override_dirname.exclude_keys)
+
+
 @pytest.mark.parametrize(("group", "option"), OPTIONS, ids=[f"{g}={o}" for g, o in OPTIONS])
 def test_every_option_composes(tmp_path, group, option):
     pair = {  # options that need a partner or values of the user's

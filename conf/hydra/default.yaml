@@ -9,7 +9,7 @@ job:
   config:
     override_dirname:
       exclude_keys: [stage, trainer, trainer.devices, trainer.strategy, paths.root, paths.store, paths.openscene,
-        paths.log_dir, data.progress, data.index_workers, data.num_workers, eval.progress, eval.workers,
+        paths.log_dir, data.progress, data.index_workers, data.num_workers, eval.progress, eval.workers, plan.progress,
         world_model.num_workers, checkpoint_every_n_steps,
         world.progress, world_model.progress, trainer.enable_progress_bar]
 help:
