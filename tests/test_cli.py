@@ -139,7 +139,7 @@ def test_wheel_ships_its_configs(tmp_path):
 @pytest.mark.slow
 def test_multirun_sweeps_seeds(tmp_path, openscene_root):
     args = ["-m", "stage=data", "data=navsim", "seed=0,1", f"paths.openscene={openscene_root}", "data.progress=false"]
-    out = run_cli(tmp_path, "walt-train", *args)  # the console script: the other tests here
+    out = run_cli(tmp_path, "walt-train", *args)  # in this process: the console script is the other tests'
     assert out.returncode == 0, out.stderr[-3000:]
     (sweep,) = (tmp_path / "walt-outputs" / "logs" / "data" / "multiruns").iterdir()
     assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == ["data=navsim,seed=0", "data=navsim,seed=1"]
