@@ -94,8 +94,9 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
     a process of its own. A command leaves state a later one would see, so it is put back: Hydra's run
     config in ``HydraConfig`` (where ``${hydra:runtime.output_dir}`` of a later compose would resolve; Hydra
     clears only its ``GlobalHydra``), the loggers (the handlers a run configured closed), the environment,
-    ``sys.path`` and the modules imported from ``cwd`` (an external world model's module beside the command),
-    the random generators a run seeds, torch's deterministic-algorithms switch and its thread count.
+    ``sys.path`` and the modules imported through an entry the command added to it (an external world model's
+    module beside the command), the random generators a run seeds, torch's deterministic-algorithms switch
+    and its thread count.
     ``HYDRA_FULL_ERROR`` is unset during the command, as in a user's shell. What a console script adds (its
     own interpreter, the installed script) is tested through ``subprocess`` elsewhere (``test_cli``)."""
     import contextlib
@@ -118,7 +119,7 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
     saved = {lg: (lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers()}
     hydra_cfg = HydraConfig.instance().cfg  # a run leaves its own behind: ${hydra:...} would resolve to it
     argv, cwd_before, env = sys.argv, os.getcwd(), dict(os.environ)
-    path, modules, here = sys.path[:], set(sys.modules), str(Path(cwd).resolve())
+    path, modules = sys.path[:], set(sys.modules)
     rng = random.getstate(), np.random.get_state(), torch.random.get_rng_state()
     deterministic, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
     os.environ.pop("HYDRA_FULL_ERROR", None)
@@ -140,9 +141,10 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
         torch.use_deterministic_algorithms(deterministic)
         torch.set_num_threads(threads)
         sys.argv = argv
+        added = tuple(str(Path(p).resolve()) + os.sep for p in sys.path if p not in path)
         sys.path[:] = path
         for name in set(sys.modules) - modules:
-            if str(getattr(sys.modules[name], "__file__", None) or "").startswith(here):
+            if added and str(Path(getattr(sys.modules[name], "__file__", None) or "/").resolve()).startswith(added):
                 del sys.modules[name]
         os.chdir(cwd_before)
         os.environ.clear()

@@ -117,6 +117,7 @@ def test_logs_to_a_submission_with_an_external_world_model(logs, tmp_path, monke
     # 1. walt-cache: every scene of every split, in index order, into a verified store
     out = run_cli(cwd, "walt-cache", *first)
     assert out.returncode == 0, out.stderr[-3000:]
+    assert "toy_wm" not in sys.modules and str(cwd) not in sys.path  # run_cli put back what the command added
     test_tokens, dm = _split_tokens(cwd, first, "test")
     stored = TokenStore(store, "toy-1")
     stored.verify()
