@@ -137,7 +137,9 @@ def run_cli(cwd: Path, app: str, *args: str) -> subprocess.CompletedProcess:
                 code = 1 if isinstance(stop.code, str) else int(stop.code or 0)
     finally:
         HydraConfig.instance().cfg = hydra_cfg
-        random.setstate(rng[0]), np.random.set_state(rng[1]), torch.random.set_rng_state(rng[2])
+        random.setstate(rng[0])
+        np.random.set_state(rng[1])
+        torch.random.set_rng_state(rng[2])
         torch.use_deterministic_algorithms(deterministic)
         torch.set_num_threads(threads)
         sys.argv = argv
