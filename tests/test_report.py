@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from walt.cli.report import paired_difference
+from walt.cli.report import difference_of_differences, paired_difference
 
 FIELDS = ("token", "log_name", "v1_pdms", "v2_ec")
 
@@ -42,6 +42,33 @@ def test_paired_differences_skip_scenes_without_a_value_and_pair_by_seed_and_sce
     assert ec[1] == ec[2] == pytest.approx(-1.0)  # one pair: no spread
     assert paired_difference(runs, "raw", "v1_pdms", 200, 0, baseline="walt")[0] == pytest.approx(-1 / 3)
     assert paired_difference(runs, "walt", "v1_pdms", 200, 0, baseline="ae") is None
+
+
+def test_the_change_of_a_paired_difference_between_two_sweeps_pairs_by_seed_and_scene(tmp_path):
+    def sweep(tag, raw, walt, seeds=(0,)):
+        return {
+            (e, s): FakeRun(tmp_path / f"{tag}{e}{s}.csv", rows)
+            for s in seeds
+            for e, rows in (("raw", raw), ("walt", walt))
+        }
+
+    raw = [("a", "log0", 0.5, ""), ("b", "log0", 1.0, 1.0), ("c", "log1", 0.0, 0.0)]
+    walt = [("a", "log0", 1.0, 1.0), ("b", "log0", 1.0, 0.0), ("c", "log1", 0.5, "")]
+    strong = sweep("s", raw, walt)  # walt - raw per scene: +0.5, 0, +0.5
+    flat = sweep("f", raw, raw)  # walt = raw: no difference
+    shifted = sweep("h", [(t, log, p - 0.25, ec) for t, log, p, ec in raw], walt)  # +0.75, +0.25, +0.75
+
+    # against a reference where walt equals raw, the change is the difference itself
+    assert difference_of_differences(strong, flat, "walt", "v1_pdms", 200, 0) == paired_difference(
+        strong, "walt", "v1_pdms", 200, 0
+    )
+    # a raw lowered by 0.25 on every scene: the gap grows by exactly 0.25 on every pair, with no spread
+    mean, lo, hi, seeds = difference_of_differences(shifted, strong, "walt", "v1_pdms", 200, 0)
+    assert (mean, lo, hi, seeds) == (pytest.approx(0.25), pytest.approx(0.25), pytest.approx(0.25), 1)
+    # EC: only b has a value in all four runs (-1 - -1 = 0)
+    assert difference_of_differences(shifted, strong, "walt", "v2_ec", 200, 0)[:3] == (0.0, 0.0, 0.0)
+    # seeds pair only where both sweeps have them
+    assert difference_of_differences(sweep("t", raw, walt, seeds=(1,)), strong, "walt", "v1_pdms", 200, 0) is None
 
 
 def _store_run(tmp_path: Path, experiment: str, seed: int, rows: list[tuple], tag: str = "") -> Path:

@@ -16,8 +16,9 @@ writes one per world model: ``walt-train -m seed=0,1,2 experiment=raw,walt world
   bootstrap over logs) for PDMS, EPDMS and EC.
 
 The store-dependent numbers (the first two) are kept in ``<out>.json`` by token-store and tokenizer hash
-and reused from there when the store is gone (archived runs). A figure ``<out>.png`` plots Δ PDMS and
-Δ EC against the teacher's retrieval top-1.
+and reused from there when the store is gone (archived runs). A second table pairs each world model's
+walt - raw with the first one's (``walt.cli.report.difference_of_differences``): does walt gain on raw as the
+teacher changes? A figure ``<out>.png`` plots Δ PDMS and Δ EC against the teacher's retrieval top-1.
 """
 
 from __future__ import annotations
@@ -34,7 +35,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from walt.cli.report import _latest_per_key, find_results, paired_difference  # noqa: E402
+from walt.cli.report import (  # noqa: E402
+    _latest_per_key,
+    difference_of_differences,
+    find_results,
+    paired_difference,
+)
 from walt.experiments import BASELINE  # noqa: E402
 from walt.utils.machine import provenance  # noqa: E402
 
@@ -109,6 +115,7 @@ def world_model_summary(label: str, sweep: Path, cache: dict, args) -> dict:
         "pdms": {e: float(np.mean([r["pdms"]["pdms"] for r in rs])) for e, rs in ((BASELINE, raw), (VARIANT, walt))},
         "diffs": diffs,
         "seeds": sorted({r.seed for r in walt} & {r.seed for r in raw}),
+        "runs": runs,
     }
 
 
@@ -151,6 +158,32 @@ def table(rows: list[dict]) -> list[str]:
     return lines
 
 
+def change_table(rows: list[dict], n_boot: int) -> list[str]:
+    """How walt - raw changes from the first world model to each other one, paired over the (seed, scene)
+    pairs both have (``walt.cli.report.difference_of_differences``)."""
+    ref = rows[0]
+    lines = [
+        f"Change of walt − raw from `{ref['label']}` to each other world model: the mean over the (seed, scene) "
+        "pairs both have of (walt − raw there) − (walt − raw here), in points, with a 95% interval from the "
+        "same bootstrap over logs. Positive: walt gains on raw.",
+        "",
+        "| world model | from | seeds | retrieval top-1 (%) | Δ PDMS change [95% CI] | Δ EPDMS change [95% CI] | "
+        "Δ EC change [95% CI] |",
+        "|---|---|---:|---:|---|---|---|",
+    ]
+    for r in rows[1:]:
+        ds = [
+            difference_of_differences(r["runs"], ref["runs"], VARIANT, col, n_boot, 0, BASELINE) for col, _ in COLUMNS
+        ]
+        cells = [f"{100 * d[0]:+.2f} [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}]" if d else "–" for d in ds]
+        seeds = next((d[3] for d in ds if d), 0)
+        lines.append(
+            f"| {r['label']} | {ref['label']} | {seeds} | {100 * ref['retrieval_top1']:.1f} → "
+            f"{100 * r['retrieval_top1']:.1f} | " + " | ".join(cells) + " |"
+        )
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sweeps", nargs="+", help="LABEL=SWEEP_DIR: the raw and walt runs of one world model")
@@ -184,6 +217,8 @@ def main() -> None:
         *table(rows),
         "",
     ]
+    if len(rows) > 1:
+        lines += [*change_table(rows, args.bootstrap), ""]
     lines += provenance("experiments/diagnostics/teacher_strength.py", sys.argv[1:], time.perf_counter() - started)
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -52,30 +52,59 @@ def _fmt(values: list[float]) -> str:
     return f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else f"{v.mean():.1f}"
 
 
-def paired_difference(
-    runs: dict[tuple[str, int], dict], variant: str, column: str, n_boot: int, seed: int, baseline: str = BASELINE
-) -> tuple[float, float, float, int] | None:
-    """Mean (variant - baseline) over (seed, scene) pairs and a 95% bootstrap interval resampling logs;
-    scenes without a value in either run (EC of a log's first scene) are left out."""
-    diffs, logs = [], []
-    seeds = sorted(s for (e, s) in runs if e == variant and (baseline, s) in runs)
-    for s in seeds:
+def scene_differences(
+    runs: dict[tuple[str, int], dict], variant: str, column: str, baseline: str = BASELINE
+) -> dict[tuple[int, str], tuple[float, str]]:
+    """(seed, scene token) -> (variant - baseline, log name) for every seed with both runs; scenes without a
+    value in either run (EC of a log's first scene) are left out."""
+    out = {}
+    for s in sorted(s for (e, s) in runs if e == variant and (baseline, s) in runs):
         a, b = runs[(variant, s)].scene_rows(), runs[(baseline, s)].scene_rows()
         for token, row in a.items():
             if token in b and row[column] != "" and b[token][column] != "":
-                diffs.append(float(row[column]) - float(b[token][column]))
-                logs.append(row["log_name"])
-    if not diffs:
+                out[(s, token)] = (float(row[column]) - float(b[token][column]), row["log_name"])
+    return out
+
+
+def log_bootstrap(pairs: dict[tuple[int, str], tuple[float, str]], n_boot: int, seed: int):
+    """Mean of the paired values and a 95% interval from a bootstrap that resamples logs (each drawn log
+    brings all its (seed, scene) pairs): ``(mean, lo, hi, seeds)``, or None without pairs."""
+    if not pairs:
         return None
-    diffs, logs = np.asarray(diffs), np.asarray(logs)
-    names, inverse = np.unique(logs, return_inverse=True)
+    diffs = np.asarray([d for d, _ in pairs.values()])
+    names, inverse = np.unique(np.asarray([log for _, log in pairs.values()]), return_inverse=True)
     sums = np.bincount(inverse, weights=diffs, minlength=len(names))
     counts = np.bincount(inverse, minlength=len(names))
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, len(names), size=(n_boot, len(names)))
     boot = sums[draws].sum(1) / counts[draws].sum(1)
     lo, hi = np.percentile(boot, [2.5, 97.5])
-    return float(diffs.mean()), float(lo), float(hi), len(seeds)
+    return float(diffs.mean()), float(lo), float(hi), len({s for s, _ in pairs})
+
+
+def paired_difference(
+    runs: dict[tuple[str, int], dict], variant: str, column: str, n_boot: int, seed: int, baseline: str = BASELINE
+) -> tuple[float, float, float, int] | None:
+    """Mean (variant - baseline) over (seed, scene) pairs and a 95% bootstrap interval resampling logs;
+    scenes without a value in either run (EC of a log's first scene) are left out."""
+    return log_bootstrap(scene_differences(runs, variant, column, baseline), n_boot, seed)
+
+
+def difference_of_differences(
+    runs: dict[tuple[str, int], dict],
+    reference: dict[tuple[str, int], dict],
+    variant: str,
+    column: str,
+    n_boot: int,
+    seed: int,
+    baseline: str = BASELINE,
+) -> tuple[float, float, float, int] | None:
+    """How much (variant - baseline) changes from ``reference``'s runs to ``runs`` (e.g. two world models'
+    sweeps on the same test scenes): the mean over the (seed, scene) pairs both have of
+    (variant - baseline in runs) - (variant - baseline in reference), with the same log bootstrap."""
+    here = scene_differences(runs, variant, column, baseline)
+    there = scene_differences(reference, variant, column, baseline)
+    return log_bootstrap({k: (d - there[k][0], log) for k, (d, log) in here.items() if k in there}, n_boot, seed)
 
 
 def _flops_table(runs) -> list[str]:
