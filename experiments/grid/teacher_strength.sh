@@ -12,8 +12,10 @@
 #    from these by its own validation loss and probes only, never by a planner's score.
 # 2. teachers: raw and walt at 3 seeds on the tokens of each world model: the default, the stronger
 #    one (world_model=strong) and the privileged control (world_model=privileged, ours).
-# 3. report: walt-report per world model (walt against raw, paired per seed and scene) and each world
-#    model's teacher discriminability and retrieval, in experiments/diagnostics/teacher_strength.py.
+# 3. report: walt-report per world model (walt against raw, paired per seed and scene; its runs archived
+#    in experiments/results/teacher_strength/runs_<world model>/) and each world model's teacher
+#    discriminability, retrieval and change of walt - raw from the default's, in
+#    experiments/diagnostics/teacher_strength.py (run on the archives, so it recomputes without the store).
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 steps=${STEPS:-candidates teachers report}
 teachers=${TEACHERS:-default strong privileged}
@@ -43,6 +45,11 @@ fi
 
 if has report; then
   items=()
-  for t in $teachers; do [[ -d $logs/$t ]] && items+=("$t=$logs/$t"); done
+  for t in $teachers; do
+    [[ -d $logs/$t ]] || continue
+    # each world model's runs archived (results.json, scenes.csv.gz): the table recomputes without the store
+    $report "$logs/$t" --out "$logs/$t/report.md" --archive "experiments/results/teacher_strength/runs_$t"
+    items+=("$t=experiments/results/teacher_strength/runs_$t")
+  done
   $python experiments/diagnostics/teacher_strength.py "${items[@]}" --out experiments/results/teacher_strength.md
 fi
