@@ -140,9 +140,10 @@ def figure(rows: list[dict], out: Path) -> None:
 
 def table(rows: list[dict]) -> list[str]:
     lines = [
-        "| world model | seeds | mean pairwise cos (stored) | scene-specific energy (centred) | retrieval top-1 (%) | "
-        "top-1, other logs (%) | raw PDMS | walt PDMS | Δ PDMS [95% CI] | Δ EPDMS [95% CI] | Δ EC [95% CI] |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|",
+        "| world model | seeds | mean pairwise cos (stored) | scene-specific energy (stored) | "
+        "scene-specific energy (centred) | retrieval top-1 (%) | top-1, other logs (%) | raw PDMS | walt PDMS | "
+        "Δ PDMS [95% CI] | Δ EPDMS [95% CI] | Δ EC [95% CI] |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|",
     ]
     for r in rows:
         cells = []
@@ -151,6 +152,7 @@ def table(rows: list[dict]) -> list[str]:
             cells.append(f"{100 * d[0]:+.2f} [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}]" if d else "–")
         lines.append(
             f"| {r['label']} | {len(r['seeds'])} | {r['teacher']['stored']['mean_pairwise_cosine']:.3f} | "
+            f"{r['teacher']['stored']['scene_specific_energy']:.3f} | "
             f"{r['teacher']['centred']['scene_specific_energy']:.3f} | {100 * r['retrieval_top1']:.1f} | "
             f"{100 * r['retrieval_top1_other_logs']:.1f} | {100 * r['pdms'][BASELINE]:.1f} | "
             f"{100 * r['pdms'][VARIANT]:.1f} | " + " | ".join(cells) + " |"
@@ -164,8 +166,8 @@ def change_table(rows: list[dict], n_boot: int) -> list[str]:
     ref = rows[0]
     lines = [
         f"Change of walt − raw from `{ref['label']}` to each other world model: the mean over the (seed, scene) "
-        "pairs both have of (walt − raw there) − (walt − raw here), in points, with a 95% interval from the "
-        "same bootstrap over logs. Positive: walt gains on raw.",
+        "pairs both have of (walt − raw on the row's world model) − (walt − raw on the first), in points, with "
+        "a 95% interval from the same bootstrap over logs. Positive: walt gains on raw.",
         "",
         "| world model | from | seeds | retrieval top-1 (%) | Δ PDMS change [95% CI] | Δ EPDMS change [95% CI] | "
         "Δ EC change [95% CI] |",
@@ -209,8 +211,9 @@ def main() -> None:
         f"![Δ against retrieval]({args.out.with_suffix('.png').name})",
         "",
         f"Teacher: the world model's tokens of the first {shown} {args.split} scenes (mean pairwise cosine of the "
-        "scenes' mean L2-normalised tokens, as stored; the scene-specific share of their energy, centred by the "
-        f"train split's per-position mean). Retrieval: walt's trajectories of all {n} {args.split} scenes against "
+        "scenes' mean L2-normalised tokens, as stored; the scene-specific share of their energy, as stored and "
+        "centred by the train split's per-position mean). Retrieval: walt's trajectories of all "
+        f"{n} {args.split} scenes against "
         f"their teachers (chance {100 / n:.2f}%), each run's own projector, mean over seeds. Δ: walt − raw, mean "
         "over (seed, scene) pairs, in points, with a 95% interval from a bootstrap over logs.",
         "",

@@ -68,7 +68,8 @@ def scene_differences(
 
 def log_bootstrap(pairs: dict[tuple[int, str], tuple[float, str]], n_boot: int, seed: int):
     """Mean of the paired values and a 95% interval from a bootstrap that resamples logs (each drawn log
-    brings all its (seed, scene) pairs): ``(mean, lo, hi, seeds)``, or None without pairs."""
+    brings all its (seed, scene) pairs): ``(mean, lo, hi, seeds)`` (seeds: how many have a pair), or None
+    without pairs."""
     if not pairs:
         return None
     diffs = np.asarray([d for d, _ in pairs.values()])
