@@ -138,6 +138,11 @@ def figure(rows: list[dict], out: Path) -> None:
     plt.close(fig)
 
 
+def interval(d) -> str:
+    """A (mean, lo, hi, ...) difference as points with its 95% interval; a dash without pairs."""
+    return f"{100 * d[0]:+.2f} [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}]" if d else "–"
+
+
 def table(rows: list[dict]) -> list[str]:
     lines = [
         "| world model | seeds | mean pairwise cos (stored) | scene-specific energy (stored) | "
@@ -146,10 +151,7 @@ def table(rows: list[dict]) -> list[str]:
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|",
     ]
     for r in rows:
-        cells = []
-        for _, name in COLUMNS:
-            d = r["diffs"][name]
-            cells.append(f"{100 * d[0]:+.2f} [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}]" if d else "–")
+        cells = [interval(r["diffs"][name]) for _, name in COLUMNS]
         lines.append(
             f"| {r['label']} | {len(r['seeds'])} | {r['teacher']['stored']['mean_pairwise_cosine']:.3f} | "
             f"{r['teacher']['stored']['scene_specific_energy']:.3f} | "
@@ -177,7 +179,7 @@ def change_table(rows: list[dict], n_boot: int) -> list[str]:
         ds = [
             difference_of_differences(r["runs"], ref["runs"], VARIANT, col, n_boot, 0, BASELINE) for col, _ in COLUMNS
         ]
-        cells = [f"{100 * d[0]:+.2f} [{100 * d[1]:+.2f}, {100 * d[2]:+.2f}]" if d else "–" for d in ds]
+        cells = [interval(d) for d in ds]
         seeds = next((d[3] for d in ds if d), 0)
         lines.append(
             f"| {r['label']} | {ref['label']} | {seeds} | {100 * ref['retrieval_top1']:.1f} → "
@@ -213,8 +215,8 @@ def main() -> None:
         f"Teacher: the world model's tokens of the first {shown} {args.split} scenes (mean pairwise cosine of the "
         "scenes' mean L2-normalised tokens, as stored; the scene-specific share of their energy, as stored and "
         "centred by the train split's per-position mean). Retrieval: walt's trajectories of all "
-        f"{n} {args.split} scenes against "
-        f"their teachers (chance {100 / n:.2f}%), each run's own projector, mean over seeds. Δ: walt − raw, mean "
+        f"{n} {args.split} scenes against their teachers (chance {100 / n:.2f}%), each run's own projector, mean "
+        "over seeds. Δ: walt − raw, mean "
         "over (seed, scene) pairs, in points, with a 95% interval from a bootstrap over logs.",
         "",
         *table(rows),
